@@ -1,0 +1,45 @@
+# fovguard: `make demo` and `make test` do all set-up on a fresh machine.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= runs/demo
+
+.PHONY: demo test test-all bench system-deps clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+# Debian tools some tests use: docker-compose (validates the compose file, no engine needed)
+# and iproute2 (network namespaces). Installed when missing and we may; tests skip with a
+# stated reason otherwise.
+system-deps:
+	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  missing=""; \
+	  command -v docker-compose >/dev/null || missing="$$missing docker-compose"; \
+	  command -v ip >/dev/null || missing="$$missing iproute2"; \
+	  if [ -n "$$missing" ]; then \
+	    echo "installing$$missing"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null) \
+	      || echo "could not install$$missing; the tests that need it will skip"; \
+	  fi; \
+	fi
+
+test: $(STAMP) system-deps
+	$(BIN)/pytest -q
+
+test-all: $(STAMP) system-deps
+	$(BIN)/pytest -q -m ''
+
+demo: $(STAMP)
+	$(BIN)/fovguard kinematic --robots 3 --compare --out $(OUT)
+	@echo "demo outputs: $(OUT)/metrics.json and $(OUT)/pairs.png"
+
+bench: $(STAMP)
+	$(BIN)/fovguard bench qp
+
+clean:
+	rm -rf runs .pytest_cache

@@ -1,0 +1,139 @@
+"""The robot's transport-free core: one step turns a frame, the robot's own odometry and the
+latest leader state into a command with diagnostics. The processes (agents/node.py) and the
+kinematic chain (sim/kinematic.py) both drive these classes, so there is one control path.
+
+Frames and units: world-frame headings [rad], body-frame commands u = [v m/s, omega rad/s],
+times in the run's clock [s].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.control.cbf import FilterResult, Measurement, make_filter
+from agents.control.formation import FormationController
+from agents.perception.estimate import Estimator, PerceptionEstimate
+from common.config import FovguardConfig
+from common.geometry import Pose, alpha_from_bearing, wrap_angle
+from sim.scenario import OvalRoute, RouteFollower, StageSchedule
+
+
+@dataclass(frozen=True)
+class LeaderState:
+    """What a robot publishes for its follower: its command, IMU heading and when it was valid."""
+
+    v: float  # [m/s]
+    omega: float  # [rad/s]
+    theta: float  # world-frame heading [rad]
+    stamp: float  # run clock [s]
+    seq: int
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """The robot's own odometry and IMU heading (world frame)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    stamp: float
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self.x, self.y, self.theta)
+
+
+@dataclass
+class StepOutput:
+    """A command and everything that explains it."""
+
+    u: np.ndarray  # applied command [v, omega]
+    u_nominal: np.ndarray  # formation controller's command (zeros when it could not run)
+    result: FilterResult | None  # safety filter result; None when no command could be computed
+    estimate: PerceptionEstimate | None
+    mode: str  # 'tracking', 'holding' (leader not in view), 'lost_stop', 'stale_stop', 'no_fix', 'no_leader'
+    diagnostics: dict = field(default_factory=dict)
+
+
+class _StopRamp:
+    """Scales the last command linearly to zero over ramp_s, from when stopping began."""
+
+    def __init__(self, ramp_s: float) -> None:
+        self.ramp_s = ramp_s
+
+    def scale(self, elapsed_s: float) -> float:
+        return max(0.0, 1.0 - elapsed_s / self.ramp_s)
+
+
+class FollowerCore:
+    """Estimate -> alpha from headings -> formation controller -> safety filter."""
+
+    def __init__(self, cfg: FovguardConfig, controller: str, estimator: Estimator) -> None:
+        self.cfg = cfg
+        self.controller_kind = controller
+        self.estimator = estimator
+        self.controller = FormationController(cfg.controller)
+        self.filter = make_filter(controller, cfg.camera, cfg.cbf, cfg.actuator, cfg.controller)
+        self.schedule = StageSchedule.from_config(cfg.scenario)
+        self.stale_after_s = cfg.link.stale_after_s
+        self.hold_lost_s = cfg.controller.hold_lost_s
+        self.ramp = _StopRamp(cfg.controller.stop_ramp_s)
+        self.last_u = np.zeros(2)
+        self._last_seen_t: float | None = None
+        self._stop_from: tuple[float, np.ndarray] | None = None  # (t, command) when stopping began
+
+    def _stopping(self, t: float, mode: str, est: PerceptionEstimate | None, diag: dict) -> StepOutput:
+        if self._stop_from is None:
+            self._stop_from = (t, self.last_u.copy())
+        t0, u0 = self._stop_from
+        u = u0 * self.ramp.scale(t - t0)
+        self.last_u = u
+        return StepOutput(u=u, u_nominal=np.zeros(2), result=None, estimate=est, mode=mode, diagnostics=diag)
+
+    def step(
+        self, t: float, rgb: np.ndarray | None, depth: np.ndarray | None, odom: Odometry, leader: LeaderState | None
+    ) -> StepOutput:
+        est = self.estimator.estimate(rgb, depth)
+        L_d, alpha_d = self.schedule.setpoint_at(t)
+        diag: dict = {"L_d": L_d, "alpha_d": alpha_d, "stage": self.schedule.index_at(t)}
+        if est.in_view:
+            self._last_seen_t = t
+        if leader is None:
+            return self._stopping(t, "no_leader", est, diag)
+        age = max(0.0, t - leader.stamp)
+        diag["leader_age_s"] = age
+        if age > self.stale_after_s:
+            return self._stopping(t, "stale_stop", est, diag)
+        if not est.has_fix:
+            return self._stopping(t, "no_fix", est, diag)
+        lost_for = t - self._last_seen_t if self._last_seen_t is not None else math.inf
+        if lost_for > self.hold_lost_s:
+            return self._stopping(t, "lost_stop", est, diag)
+        self._stop_from = None
+        theta_l = wrap_angle(leader.theta + leader.omega * age)  # leader heading now, propagated
+        u_l = np.array([leader.v, leader.omega])
+        alpha = alpha_from_bearing(theta_l, odom.theta, est.phi)
+        meas = Measurement(est.L, alpha, est.phi)
+        nominal = self.controller.command(meas.L, meas.alpha, meas.phi, u_l, L_d, alpha_d)
+        result = self.filter.certify(nominal, meas, u_l)
+        diag["alpha_est"] = alpha
+        self.last_u = result.u
+        return StepOutput(
+            u=result.u, u_nominal=nominal, result=result, estimate=est,
+            mode="tracking" if est.in_view else "holding", diagnostics=diag,
+        )
+
+
+class LeaderCore:
+    """Robot 0: drives the world's route at the scenario speed from its own odometry."""
+
+    def __init__(self, cfg: FovguardConfig, route: OvalRoute) -> None:
+        self.follower = RouteFollower(route, cfg.scenario.leader_speed_mps)
+
+    def step(self, t: float, odom: Odometry) -> np.ndarray:
+        return self.follower.command(odom.pose)

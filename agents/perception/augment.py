@@ -1,0 +1,88 @@
+"""Domain randomisation of the bearing classifier's training images (paper Section V-A).
+
+Every transform takes an (S, S, 3) uint8 RGB image and a numpy Generator and returns a new
+image of the same shape and dtype. The horizontal flip also mirrors the class label
+(phi -> -phi, common.labels.BearingClasses.mirror); not-in-view stays not-in-view.
+`Augmenter` applies each transform with its own probability, all draws from one seeded
+generator, so a training run is reproducible from its seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from common.labels import BearingClasses
+
+
+def hsv_jitter(img: np.ndarray, rng: np.random.Generator, hue: int = 10, sat: float = 0.3, val: float = 0.3) -> np.ndarray:
+    """Shift hue by up to +-hue (OpenCV units, 180 = full turn; never 0) and scale saturation
+    and value by factors in [1 - sat, 1 + sat] and [1 - val, 1 + val]."""
+    hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV).astype(np.int16)
+    dh = int(rng.integers(1, hue + 1)) * int(rng.choice((-1, 1)))
+    hsv[..., 0] = (hsv[..., 0] + dh) % 180
+    hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(1.0 - sat, 1.0 + sat), 0, 255)
+    hsv[..., 2] = np.clip(hsv[..., 2] * rng.uniform(1.0 - val, 1.0 + val), 0, 255)
+    return cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)
+
+
+def hflip(img: np.ndarray) -> np.ndarray:
+    """Mirror left-right (the label must be mirrored with it: BearingClasses.mirror)."""
+    return np.ascontiguousarray(img[:, ::-1])
+
+
+def gaussian_blur(img: np.ndarray, rng: np.random.Generator, max_sigma: float = 1.5) -> np.ndarray:
+    """Isotropic Gaussian blur, sigma in [0.5, max_sigma] pixels."""
+    return cv2.GaussianBlur(img, (0, 0), sigmaX=float(rng.uniform(0.5, max_sigma)))
+
+
+def horizontal_blur(img: np.ndarray, rng: np.random.Generator, max_len: int = 7) -> np.ndarray:
+    """Box blur along the rows (horizontal motion blur), kernel length 3..max_len pixels."""
+    k = int(rng.integers(3, max_len + 1))
+    return cv2.blur(img, (k, 1))
+
+
+def vertical_blur(img: np.ndarray, rng: np.random.Generator, max_len: int = 7) -> np.ndarray:
+    """Box blur along the columns (vertical motion blur), kernel length 3..max_len pixels."""
+    k = int(rng.integers(3, max_len + 1))
+    return cv2.blur(img, (1, k))
+
+
+_SWAPS = ((0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+
+
+def channel_swap(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Permute the colour channels (never the identity permutation)."""
+    return np.ascontiguousarray(img[..., list(_SWAPS[int(rng.integers(len(_SWAPS)))])])
+
+
+@dataclass(frozen=True)
+class Augmenter:
+    """Random composition of the paper's transforms; probabilities per transform."""
+
+    classes: BearingClasses
+    p_hsv: float = 0.5
+    p_flip: float = 0.5
+    p_gauss: float = 0.15
+    p_hblur: float = 0.15
+    p_vblur: float = 0.15
+    p_swap: float = 0.1
+
+    def __call__(self, img: np.ndarray, label: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        """Augmented copy of img and its (possibly mirrored) label."""
+        if rng.random() < self.p_flip:
+            img, label = hflip(img), self.classes.mirror(int(label))
+        if rng.random() < self.p_hsv:
+            img = hsv_jitter(img, rng)
+        blur = rng.random()
+        if blur < self.p_gauss:
+            img = gaussian_blur(img, rng)
+        elif blur < self.p_gauss + self.p_hblur:
+            img = horizontal_blur(img, rng)
+        elif blur < self.p_gauss + self.p_hblur + self.p_vblur:
+            img = vertical_blur(img, rng)
+        if rng.random() < self.p_swap:
+            img = channel_swap(img, rng)
+        return img, int(label)

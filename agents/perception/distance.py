@@ -1,0 +1,259 @@
+"""Distance L from the RGB-D frame: the paper's double bounding box, with track management.
+
+Camera model: a pinhole at the follower's front point, horizontal FOV hfov, square pixels,
+level optical axis mount_height_m above the ground (the same intrinsics the simulator and
+the Rosbot's Astra use). Column k's centre is at u = k + 0.5; bearing atan((W/2 - u) / f),
+positive to the left.
+
+Double box: a CSRT tracker on the RGB frame gives the outer box; the inner box has half its
+width and height and the same centre. Its valid depth pixels are turned into ranges, sigma
+clipped (median centre, standard deviation, `sigma_clip` std, up to `sigma_iters` passes,
+which removes the background and ground seen past the leader's edges) and averaged.
+Corrections from the depth image to L:
+  1. depth is z along the optical axis; the horizontal range of the point seen at column u
+     is z * sqrt(1 + ((W/2 - u) / f)^2) (the camera is level, so the row does not enter);
+  2. the inner box sees the leader's near face, not its centre: `leader_face_offset_m`
+     (0.10 m, half the simulated Rosbot's 0.20 m length; seen at up to 60 degrees off its
+     back the mean visible-face offset stays within 0.09..0.105 m) is added along the ray.
+Initialisation and re-initialisation use no ground truth: the MLP's bearing picks a column
+strip, depth pixels that stand above the ground (height from depth and row) and are not
+taller than a robot form candidate clusters in range, and the cluster near that bearing
+whose pixel size fits a robot at its range becomes the box. A track is dropped, and reported,
+when CSRT fails, the box leaves the frame, the inner box has too few depth pixels, the range
+leaves [D_min, D_max] or jumps by more than max_jump_m, the box's size does not fit a robot
+at that range, the box disagrees with the MLP bearing, or the MLP has seen no leader for
+lost_after_frames frames. A dropped track never yields a number.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from common.config import CameraConfig, PerceptionConfig
+
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 pixels, x1/y1 exclusive
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of a W x H frame with the configured horizontal FOV."""
+
+    width: int
+    height: int
+    f: float  # focal length [px], fx = fy
+    mount_height_m: float
+
+    @classmethod
+    def for_frame(cls, cam: CameraConfig, width: int, height: int) -> "Intrinsics":
+        return cls(width, height, (width / 2.0) / math.tan(cam.hfov_rad / 2.0), cam.mount_height_m)
+
+    def column_of_bearing(self, phi: float) -> float:
+        """Continuous column [px] of bearing phi [rad] (positive left)."""
+        return self.width / 2.0 - self.f * math.tan(phi)
+
+    def bearing_of_column(self, u: float) -> float:
+        """Bearing [rad] of continuous column u [px]."""
+        return math.atan((self.width / 2.0 - u) / self.f)
+
+
+def sigma_clipped_mean(values: np.ndarray, sigma: float, iters: int) -> tuple[float, int]:
+    """Mean of the values within sigma standard deviations of their median, iterated; (mean, kept)."""
+    keep = values
+    for _ in range(iters):
+        if len(keep) < 3:
+            break
+        centre, std = float(np.median(keep)), float(keep.std())
+        nxt = keep[np.abs(keep - centre) <= sigma * std] if std > 0 else keep
+        if len(nxt) == len(keep):
+            break
+        keep = nxt
+    return (float(keep.mean()) if len(keep) else math.nan), int(len(keep))
+
+
+def inner_box(box: Box) -> Box:
+    """The box of half the width and height with the same centre."""
+    x0, y0, x1, y1 = box
+    cx, cy, hw, hh = (x0 + x1) / 2.0, (y0 + y1) / 2.0, (x1 - x0) / 4.0, (y1 - y0) / 4.0
+    return int(math.floor(cx - hw)), int(math.floor(cy - hh)), int(math.ceil(cx + hw)), int(math.ceil(cy + hh))
+
+
+def box_range(depth: np.ndarray, box: Box, cam: Intrinsics, pc: PerceptionConfig) -> tuple[float, int]:
+    """Double-box distance [m] from the front point to the leader's centre and the number of
+    depth pixels it used; NaN when fewer than min_depth_px valid pixels remain."""
+    x0, y0, x1, y1 = inner_box(box)
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, cam.width), min(y1, cam.height)
+    if x1 <= x0 or y1 <= y0:
+        return math.nan, 0
+    z = depth[y0:y1, x0:x1]
+    lateral = (cam.width / 2.0 - (np.arange(x0, x1) + 0.5)) / cam.f
+    r = (z * np.sqrt(1.0 + lateral**2)[None, :])[np.isfinite(z)]
+    if len(r) < pc.min_depth_px:
+        return math.nan, int(len(r))
+    mean, kept = sigma_clipped_mean(r.astype(np.float64), pc.sigma_clip, pc.sigma_iters)
+    if kept < pc.min_depth_px:
+        return math.nan, kept
+    return mean + pc.leader_face_offset_m, kept
+
+
+def _size_fits(box: Box, range_m: float, cam: Intrinsics, pc: PerceptionConfig) -> bool:
+    """Does the box's pixel size fit a robot seen at range_m (loose bounds: partial views, turns)?"""
+    w, h = box[2] - box[0], box[3] - box[1]
+    z = max(range_m, 1e-3)
+    w_lo, w_hi = 0.4 * cam.f * 0.7 * pc.leader_width_m / z, 2.0 * cam.f * 1.6 * pc.leader_width_m / z
+    h_lo, h_hi = 0.4 * cam.f * pc.leader_height_m / z, 2.0 * cam.f * pc.leader_height_m / z
+    return w_lo - 2 <= w <= w_hi + 3 and h_lo - 2 <= h <= h_hi + 3
+
+
+def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: PerceptionConfig,
+                  depth_range: tuple[float, float], strip_rad: float) -> Box | None:
+    """Box of the robot-sized object standing near bearing phi_hint [rad], from depth alone."""
+    rows = (np.arange(cam.height) + 0.5 - cam.height / 2.0)[:, None]
+    with np.errstate(invalid="ignore"):
+        height = cam.mount_height_m - rows * depth / cam.f  # height of each point above ground [m]
+        mask = (height > pc.ground_clearance_m) & (height < 1.3 * pc.leader_height_m)
+        mask &= (depth >= depth_range[0]) & (depth <= depth_range[1])
+    u = cam.column_of_bearing(phi_hint)
+    u0 = int(max(0, math.floor(cam.column_of_bearing(min(phi_hint + strip_rad, 1.55)))))
+    u1 = int(min(cam.width, math.ceil(cam.column_of_bearing(max(phi_hint - strip_rad, -1.55)))))
+    if u1 <= u0:
+        return None
+    strip = np.zeros_like(mask)
+    strip[:, u0:u1] = mask[:, u0:u1]
+    z = depth[strip]
+    if len(z) < pc.min_depth_px:
+        return None
+    best, best_score = None, math.inf
+    # candidate clusters: depth slices of 0.3 m around each occupied 0.15 m bin, nearest first
+    edges = np.arange(depth_range[0], depth_range[1] + 0.15, 0.15)
+    counts, _ = np.histogram(z, edges)
+    tried: list[float] = []
+    for k in np.flatnonzero(counts >= pc.min_depth_px):
+        zc = float(np.median(z[(z >= edges[k]) & (z < edges[k + 1])]))
+        if any(abs(zc - t) < 0.3 for t in tried):
+            continue
+        tried.append(zc)
+        sl = (mask & (np.abs(depth - zc) < 0.3)).astype(np.uint8)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(sl, connectivity=8)
+        in_strip = lab[:, u0:u1]
+        for c in np.unique(in_strip[sl[:, u0:u1] > 0]):
+            x, y, w, h, area = stats[c]
+            if area < pc.min_depth_px:
+                continue
+            box = (int(x), int(y), int(x + w), int(y + h))
+            # range of the box, as the depth step will measure it (face offset removed)
+            rng_m = float(np.median(depth[lab == c])) * math.sqrt(1 + ((cam.width / 2 - (x + w / 2)) / cam.f) ** 2)
+            if not _size_fits(box, rng_m, cam, pc):
+                continue
+            score = abs((x + w / 2.0) - u) / max(w, 1.0) + 0.05 * rng_m
+            if score < best_score:
+                best, best_score = box, score
+    return best
+
+
+def make_tracker(pc: PerceptionConfig) -> cv2.Tracker:
+    """CSRT tracker with the project's speed settings (smaller template, fewer scales, no
+    segmentation mask): about 4 ms per 320x240 frame on one core instead of 17-26 ms."""
+    params = cv2.TrackerCSRT_Params()
+    params.template_size = float(pc.tracker_template_px)
+    params.number_of_scales = int(pc.tracker_scales)
+    params.use_segmentation = False
+    return cv2.TrackerCSRT.create(params)
+
+
+@dataclass(frozen=True)
+class DistanceReading:
+    """One frame's distance step: L [m] (NaN when not measured), box, status, timings [ms]."""
+
+    L: float
+    box: Box | None
+    status: str  # ok | reinit | track_lost | not_in_view | no_detection | no_depth | implausible
+    tracker_ms: float
+    depth_ms: float
+
+
+class DistanceEstimator:
+    """CSRT-tracked double bounding box with loss detection and depth-based re-initialisation."""
+
+    def __init__(self, cam: CameraConfig, pc: PerceptionConfig, strip_rad: float) -> None:
+        self.cam_cfg, self.pc, self.strip_rad = cam, pc, strip_rad
+        self.depth_range = (cam.depth_min_m, cam.depth_max_m)
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracker: cv2.Tracker | None = None
+        self.last_L = math.nan
+        self.misses = 0
+
+    @property
+    def tracking(self) -> bool:
+        return self.tracker is not None
+
+    def _drop(self) -> None:
+        self.tracker, self.last_L, self.misses = None, math.nan, 0
+
+    def _check(self, box: Box, L: float, cam: Intrinsics, phi_hint: float) -> str:
+        """'ok' or why the measurement is not believable."""
+        if not math.isfinite(L):
+            return "no_depth"
+        if not self.depth_range[0] <= L - self.pc.leader_face_offset_m <= self.depth_range[1]:
+            return "implausible"
+        if math.isfinite(self.last_L) and abs(L - self.last_L) > self.pc.max_jump_m:
+            return "implausible"
+        if not _size_fits(box, L - self.pc.leader_face_offset_m, cam, self.pc):
+            return "implausible"
+        if math.isfinite(phi_hint):
+            b0, b1 = cam.bearing_of_column(box[2]), cam.bearing_of_column(box[0])
+            if not b0 - self.strip_rad <= phi_hint <= b1 + self.strip_rad:
+                return "implausible"
+        return "ok"
+
+    def update(self, rgb: np.ndarray, depth: np.ndarray, phi_hint: float) -> DistanceReading:
+        """Track and measure in one frame; phi_hint is the MLP bearing [rad], NaN = not in view."""
+        h, w = depth.shape
+        cam = Intrinsics.for_frame(self.cam_cfg, w, h)
+        t_track = t_depth = 0.0
+        failure = None
+        if self.tracker is not None:
+            t0 = time.perf_counter()
+            ok, xywh = self.tracker.update(rgb)
+            t_track += time.perf_counter() - t0
+            self.misses = 0 if math.isfinite(phi_hint) else self.misses + 1
+            box = (int(xywh[0]), int(xywh[1]), int(xywh[0] + xywh[2]), int(xywh[1] + xywh[3]))
+            visible = (min(box[2], w) - max(box[0], 0)) * (min(box[3], h) - max(box[1], 0))
+            if not ok or visible < 0.5 * max(xywh[2] * xywh[3], 1) or box[2] <= box[0] or box[3] <= box[1]:
+                failure = "track_lost"
+            elif self.misses >= self.pc.lost_after_frames:
+                failure = "not_in_view"
+            else:
+                t0 = time.perf_counter()
+                L, _ = box_range(depth, box, cam, self.pc)
+                t_depth += time.perf_counter() - t0
+                verdict = self._check(box, L, cam, phi_hint)
+                if verdict == "ok":
+                    self.last_L = L
+                    return DistanceReading(L, box, "ok", 1e3 * t_track, 1e3 * t_depth)
+                failure = "track_lost" if verdict != "no_depth" else "no_depth"
+            self._drop()
+        if not math.isfinite(phi_hint):
+            return DistanceReading(math.nan, None, failure or "not_in_view", 1e3 * t_track, 1e3 * t_depth)
+        t0 = time.perf_counter()
+        box = detect_leader(depth, phi_hint, cam, self.pc, self.depth_range, self.strip_rad)
+        t_track += time.perf_counter() - t0
+        if box is None:
+            return DistanceReading(math.nan, None, failure or "no_detection", 1e3 * t_track, 1e3 * t_depth)
+        t0 = time.perf_counter()
+        L, _ = box_range(depth, box, cam, self.pc)
+        t_depth += time.perf_counter() - t0
+        if self._check(box, L, cam, phi_hint) != "ok":
+            return DistanceReading(math.nan, box, failure or "no_depth", 1e3 * t_track, 1e3 * t_depth)
+        t0 = time.perf_counter()
+        self.tracker = make_tracker(self.pc)
+        self.tracker.init(rgb, (box[0], box[1], box[2] - box[0], box[3] - box[1]))
+        t_track += time.perf_counter() - t0
+        self.last_L, self.misses = L, 0
+        return DistanceReading(L, box, "reinit", 1e3 * t_track, 1e3 * t_depth)

@@ -1,0 +1,102 @@
+"""The learned estimator a follower runs on each RGB-D frame: phi from the MLP, L from the
+double bounding box, both through the temporal filter (paper Section V).
+
+Per frame: the MLP classifies the frame (phi_raw = class centre, NaN when not in view); the
+distance step tracks the leader with CSRT, (re)initialised from phi_raw and the depth image,
+and measures L_raw (NaN when lost). Each filter takes its own measurement when there is one
+and otherwise holds its last value (paper.md decision); in_view is True only when both were
+measured. No ground truth is used.
+
+Threads: with torch_threads=1 (the default) the constructor calls torch.set_num_threads(1)
+and cv2.setNumThreads(1): process-wide settings, meant for the robot process (one follower
+per process). Pass torch_threads=None to leave both untouched (tests, several estimators in
+one process that manages its own threads).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from agents.perception.bearing import BearingEstimator
+from agents.perception.distance import DistanceEstimator
+from agents.perception.model_io import load_model, settings_from_config
+from agents.perception.temporal import TemporalFilter
+from common.config import FovguardConfig
+from common.labels import BearingClasses
+
+
+@dataclass
+class PerceptionEstimate:
+    phi: float  # filtered bearing [rad]; NaN until the first detection
+    L: float  # filtered distance [m] (front point -> leader centre); NaN until the first fix
+    phi_raw: float  # this frame's MLP class centre, NaN when not in view
+    L_raw: float  # this frame's double-box estimate, NaN when lost
+    in_view: bool  # this frame measured the leader (bearing class != not-in-view and a valid L)
+    confidence: float  # softmax probability of the chosen class
+    box: tuple[int, int, int, int] | None  # tracker outer box (x0, y0, x1, y1) in frame pixels
+    status: str  # 'ok', 'reinit', 'not_in_view', 'track_lost', 'no_detection', 'no_depth', 'bad_frame'
+    timings_ms: dict = field(default_factory=dict)  # {'mlp', 'tracker', 'depth', 'total'}
+
+
+class LearnedEstimator:
+    """MLP bearing + CSRT double-box distance + temporal filters for one follower."""
+
+    def __init__(self, model_path: str | Path, cfg: FovguardConfig, torch_threads: int | None = 1) -> None:
+        model, self.info = load_model(model_path, settings_from_config(cfg))  # ModelError on mismatch
+        if torch_threads is not None:
+            torch.set_num_threads(torch_threads)
+            cv2.setNumThreads(torch_threads)
+        self.cfg = cfg
+        self.classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
+        self.bearing = BearingEstimator(model, self.classes, int8=cfg.perception.int8_inference)
+        strip = cfg.perception.bearing_tol_classes * self.classes.width_rad
+        self.distance = DistanceEstimator(cfg.camera, cfg.perception, strip)
+        self.phi_filter = TemporalFilter(cfg.estimator.k_f)
+        self.L_filter = TemporalFilter(cfg.estimator.k_f)
+        self.bad_frames = 0  # frames refused as malformed
+
+    def reset(self) -> None:
+        """Forget the track and the filter states (e.g. a new run)."""
+        self.distance.reset()
+        self.phi_filter.reset()
+        self.L_filter.reset()
+        self.bad_frames = 0
+
+    def _frame_error(self, rgb: np.ndarray, depth: np.ndarray) -> str | None:
+        cam = self.cfg.camera
+        if not (isinstance(rgb, np.ndarray) and rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.dtype == np.uint8):
+            return "rgb must be an HxWx3 uint8 array"
+        if not (isinstance(depth, np.ndarray) and depth.shape == rgb.shape[:2] and depth.dtype.kind == "f"):
+            return "depth must be a float HxW array the size of the rgb frame"
+        if rgb.shape[:2] != (cam.height_px, cam.width_px):
+            return f"frame is {rgb.shape[1]}x{rgb.shape[0]}, the camera config says {cam.width_px}x{cam.height_px}"
+        return None
+
+    def estimate(self, rgb: np.ndarray, depth: np.ndarray) -> PerceptionEstimate:
+        """One frame: rgb (H, W, 3) uint8, depth (H, W) float metres along the optical axis (NaN =
+        no return). A malformed frame is counted in bad_frames and gives status 'bad_frame'."""
+        t0 = time.perf_counter()
+        err = self._frame_error(rgb, depth)
+        if err is not None:
+            self.bad_frames += 1
+            return PerceptionEstimate(self.phi_filter.value, self.L_filter.value, math.nan, math.nan, False,
+                                      0.0, None, "bad_frame", {"mlp": 0.0, "tracker": 0.0, "depth": 0.0, "total": 0.0})
+        reading = self.bearing.read(rgb)
+        t1 = time.perf_counter()
+        dist = self.distance.update(rgb, depth, reading.phi)
+        phi = self.phi_filter.update(reading.phi)
+        L = self.L_filter.update(dist.L)
+        in_view = math.isfinite(reading.phi) and math.isfinite(dist.L)
+        status = dist.status
+        if not math.isfinite(reading.phi) and status in ("ok", "no_detection"):
+            status = "not_in_view"  # the track may still measure L for a few frames
+        total = 1e3 * (time.perf_counter() - t0)
+        timings = {"mlp": 1e3 * (t1 - t0), "tracker": dist.tracker_ms, "depth": dist.depth_ms, "total": total}
+        return PerceptionEstimate(phi, L, reading.phi, dist.L, in_view, reading.confidence, dist.box, status, timings)

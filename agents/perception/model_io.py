@@ -1,0 +1,88 @@
+"""Model files: the MLP's state_dict plus the camera and class settings it was trained for.
+
+A model file is a torch.save'd dict {"format", "settings", "state_dict", "info"}; settings
+hold the camera hfov [rad], depth range [m], camera resolution [px] of the dataset, the
+number and order of the bearing classes and the MLP input size [px]. Loading checks them
+against the run's configuration and refuses a mismatch with a one-line ModelError.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+
+from agents.perception.mlp import BearingMLP
+from common.config import ConfigError, FovguardConfig
+
+FORMAT = 1
+_FLOAT_KEYS = ("hfov_rad", "depth_min_m", "depth_max_m")
+_EXACT_KEYS = ("n_classes", "class_order", "image_size", "camera_width_px", "camera_height_px")
+
+
+class ModelError(ConfigError):
+    """A model file that cannot be used with this configuration (one-line message)."""
+
+
+def settings_from_config(cfg: FovguardConfig) -> dict:
+    """The settings a model must have to run with cfg."""
+    return {
+        "hfov_rad": cfg.camera.hfov_rad,
+        "depth_min_m": cfg.camera.depth_min_m,
+        "depth_max_m": cfg.camera.depth_max_m,
+        "camera_width_px": cfg.camera.width_px,
+        "camera_height_px": cfg.camera.height_px,
+        "n_classes": cfg.estimator.n_classes,
+        "class_order": cfg.estimator.class_order,
+        "image_size": cfg.estimator.image_size_px,
+    }
+
+
+def check_settings(found: dict, expected: dict, what: str) -> None:
+    """Raise ModelError naming the first setting of `what` that differs from expected."""
+    for key in _FLOAT_KEYS + _EXACT_KEYS:
+        if key not in found:
+            raise ModelError(f"{what} has no setting {key!r}")
+        a, b = found[key], expected[key]
+        same = math.isclose(float(a), float(b), rel_tol=1e-6, abs_tol=1e-9) if key in _FLOAT_KEYS else a == b
+        if not same:
+            raise ModelError(f"{what} was made for {key}={a!r} but this run uses {key}={b!r}")
+
+
+def save_model(path: str | Path, model: BearingMLP, settings: dict, info: dict) -> None:
+    """Write a model file (parent directories are created)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    torch.save({"format": FORMAT, "settings": dict(settings), "state_dict": state, "info": dict(info)}, tmp)
+    tmp.replace(p)
+
+
+def read_model_file(path: str | Path) -> dict:
+    """The raw contents of a model file; ModelError when missing or not a fovguard model."""
+    p = Path(path)
+    if not p.is_file():
+        raise ModelError(f"model file not found: {p} (train one with `fovguard train`)")
+    try:
+        blob = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for a corrupt or foreign file
+        raise ModelError(f"{p} is not a readable model file: {type(err).__name__}") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob:
+        raise ModelError(f"{p} is not a fovguard model file (format {FORMAT})")
+    return blob
+
+
+def load_model(path: str | Path, expected: dict) -> tuple[BearingMLP, dict]:
+    """Load a model whose settings equal `expected` (settings_from_config or dataset_settings);
+    returns the eval-mode MLP and the file's info dict."""
+    blob = read_model_file(path)
+    settings = blob.get("settings") or {}
+    check_settings(settings, expected, f"model {path}")
+    model = BearingMLP(int(settings["image_size"]), int(settings["n_classes"]) + 1)
+    try:
+        model.load_state_dict(blob["state_dict"])
+    except RuntimeError:
+        raise ModelError(f"model {path}: weights do not fit the MLP for its settings") from None
+    return model.eval(), dict(blob.get("info") or {})

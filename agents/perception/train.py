@@ -1,0 +1,117 @@
+"""Training of the bearing MLP on a common.shards dataset, reproducible from a seed.
+
+A seeded split holds out val_frac of the images (not augmented); the training part is
+augmented on the fly (agents.perception.augment). AdamW with a one-cycle learning rate,
+cross-entropy loss; after every epoch the model is scored on the validation part and the
+best epoch (highest exact-class accuracy, then lowest loss) is the one written to `out`.
+torch runs with `threads` intra-op threads while training and is restored afterwards.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from agents.perception.augment import Augmenter
+from agents.perception.datasets import AugmentedImages, collate, dataset_settings, split_indices
+from agents.perception.mlp import BearingMLP, to_tensor
+from agents.perception.model_io import save_model
+from common import shards
+from common.labels import BearingClasses
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    epochs: int = 8
+    seed: int = 0
+    batch_size: int = 128
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    val_frac: float = 0.1
+    threads: int = 2
+    limit: int | None = None  # use at most this many images of the dataset
+    progress: bool = True
+
+
+def classes_for(settings: dict) -> BearingClasses:
+    """BearingClasses of a model/dataset settings dict."""
+    return BearingClasses(
+        psi_max_rad=0.5 * settings["hfov_rad"],
+        n=settings["n_classes"],
+        ascending=settings["class_order"] == "phi_ascending",
+        depth_min_m=settings["depth_min_m"],
+        depth_max_m=settings["depth_max_m"],
+    )
+
+
+def _score(model: BearingMLP, images: np.ndarray, labels: np.ndarray, batch: int = 512) -> tuple[float, float]:
+    """(exact-class accuracy, mean cross-entropy) of the model on uint8 images."""
+    model.eval()
+    correct, loss = 0, 0.0
+    with torch.inference_mode():
+        for i in range(0, len(images), batch):
+            logits = model(to_tensor(images[i : i + batch]))
+            y = torch.from_numpy(labels[i : i + batch])
+            loss += float(torch.nn.functional.cross_entropy(logits, y, reduction="sum"))
+            correct += int((logits.argmax(1) == y).sum())
+    return correct / len(images), loss / len(images)
+
+
+def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptions()) -> dict:
+    """Train on data_dir, write the best checkpoint to out; returns a summary dict."""
+    t0 = time.perf_counter()
+    meta = shards.read_meta(data_dir)
+    settings = dataset_settings(meta)
+    classes = classes_for(settings)
+    data = shards.load(data_dir, limit=opts.limit)
+    if int(data.labels.max(initial=0)) > classes.not_in_view:
+        raise ValueError(f"dataset {data_dir} has labels above the not-in-view class {classes.not_in_view}")
+    train_idx, val_idx = split_indices(len(data), opts.val_frac, opts.seed)
+    val_images, val_labels = data.images[val_idx], data.labels[val_idx]
+
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(opts.threads)
+    try:
+        torch.manual_seed(opts.seed)
+        model = BearingMLP(settings["image_size"], classes.n_outputs)
+        items = AugmentedImages(data.images, data.labels, train_idx, Augmenter(classes), opts.seed)
+        loader = DataLoader(items, batch_size=opts.batch_size, shuffle=True, collate_fn=collate,
+                            generator=torch.Generator().manual_seed(opts.seed), drop_last=len(items) > opts.batch_size)
+        optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+        sched = torch.optim.lr_scheduler.OneCycleLR(optim, max_lr=opts.lr, epochs=opts.epochs,
+                                                    steps_per_epoch=len(loader), pct_start=0.15)
+        best = {"val_accuracy": -1.0, "val_loss": float("inf"), "epoch": -1}
+        history = []
+        for epoch in range(opts.epochs):
+            items.set_epoch(epoch)
+            model.train()
+            total, n = 0.0, 0
+            bar = tqdm(loader, desc=f"epoch {epoch + 1}/{opts.epochs}", disable=not opts.progress, leave=False)
+            for x, y in bar:
+                optim.zero_grad(set_to_none=True)
+                loss = torch.nn.functional.cross_entropy(model(x), y)
+                loss.backward()
+                optim.step()
+                sched.step()
+                total, n = total + loss.item() * len(y), n + len(y)
+                bar.set_postfix(loss=f"{total / n:.3f}")
+            acc, vloss = _score(model, val_images, val_labels)
+            history.append({"epoch": epoch + 1, "train_loss": total / max(n, 1), "val_accuracy": acc, "val_loss": vloss})
+            if opts.progress:
+                tqdm.write(f"epoch {epoch + 1}: train loss {total / max(n, 1):.4f}  val accuracy {acc:.4f}  val loss {vloss:.4f}")
+            if (acc, -vloss) > (best["val_accuracy"], -best["val_loss"]):
+                best = {"val_accuracy": acc, "val_loss": vloss, "epoch": epoch + 1}
+                info = {"seed": opts.seed, "epochs": opts.epochs, "best_epoch": epoch + 1, "val_accuracy": acc,
+                        "val_loss": vloss, "n_train": len(train_idx), "n_val": len(val_idx),
+                        "data": str(data_dir), "env": meta.get("env")}
+                save_model(out, model, settings, info)
+    finally:
+        torch.set_num_threads(threads_before)
+    return {"model": str(out), **best, "n_train": len(train_idx), "n_val": len(val_idx),
+            "seconds": round(time.perf_counter() - t0, 1), "history": history}

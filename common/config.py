@@ -1,0 +1,240 @@
+"""Run configuration: pydantic models loaded from TOML, the paper's values as defaults.
+
+Units follow REP 103: metres, radians, seconds, m/s, rad/s. Every model forbids unknown keys,
+so a typo in a TOML file is an error that names the key instead of a silently ignored value.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message is one line naming the field."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CameraConfig(_Model):
+    """Body-fixed RGB-D camera (Orbbec Astra on the Rosbot 2 Pro)."""
+
+    hfov_rad: float = Field(1.0472, gt=0.0, lt=math.pi, description="horizontal field of view 2*psi_max")
+    depth_min_m: float = Field(0.6, gt=0.0, description="D_min: closest valid depth return")
+    depth_max_m: float = Field(8.0, gt=0.0, description="D_max: farthest valid depth return")
+    width_px: int = Field(320, ge=16, le=1920)
+    height_px: int = Field(240, ge=16, le=1080)
+    rate_hz: float = Field(30.0, gt=0.0, le=120.0)
+    mount_height_m: float = Field(0.12, ge=0.0, le=1.0, description="optical centre above ground")
+    depth_noise_std_m: float = Field(0.0, ge=0.0, le=0.5)
+    rgb_noise_std: float = Field(0.0, ge=0.0, le=64.0, description="pixel noise, 0-255 scale")
+
+    @property
+    def psi_max_rad(self) -> float:
+        """Half the horizontal FOV [rad]."""
+        return 0.5 * self.hfov_rad
+
+    @model_validator(mode="after")
+    def _depth_range(self) -> "CameraConfig":
+        if self.depth_max_m <= self.depth_min_m:
+            raise ValueError(
+                f"depth_max_m ({self.depth_max_m}) must be greater than depth_min_m ({self.depth_min_m})"
+            )
+        return self
+
+
+class ControllerConfig(_Model):
+    """Feedback-linearising formation controller (paper eq. controller, Section VI gains)."""
+
+    d_m: float = Field(0.1, gt=0.0, le=1.0, description="offset of the front point from the centre")
+    k_L: float = Field(1.0, gt=0.0, le=20.0)
+    k_alpha: float = Field(0.15, gt=0.0, le=20.0)
+    hold_lost_s: float = Field(
+        2.0, ge=0.0, le=60.0, description="drive on the held estimate this long after losing the leader, then stop"
+    )
+    stop_ramp_s: float = Field(0.5, gt=0.0, le=10.0, description="time to ramp the command to zero when stopping")
+
+
+class CBFConfig(_Model):
+    """CBF-QP safety filter.
+
+    margin_rad and margin_m shrink the safe set used by the filter (not the one the metrics
+    check) so that estimation error does not push the true state outside the FOV. They are a
+    project decision; the paper's set is recovered with both at 0.
+    """
+
+    gamma: tuple[float, float, float, float] = (0.45, 0.45, 0.45, 0.45)
+    weight_v: float = Field(1.0, gt=0.0, description="P[0,0]: cost of changing v [1/(m/s)^2]")
+    weight_w: float = Field(1.0, gt=0.0, description="P[1,1]: cost of changing omega [1/(rad/s)^2]")
+    slack_weight: float = Field(
+        1.0e3, ge=10.0, le=1.0e4, description="penalty on barrier slack relative to P when infeasible"
+    )
+    margin_rad: float = Field(0.05, ge=0.0, lt=0.5)
+    margin_m: float = Field(0.05, ge=0.0, lt=1.0)
+    eps: float = Field(1.0e-7, gt=0.0, le=1.0e-2, description="OSQP absolute and relative tolerance")
+    max_iter: int = Field(4000, ge=10, le=100000)
+
+    @model_validator(mode="after")
+    def _gamma_positive(self) -> "CBFConfig":
+        for j, g in enumerate(self.gamma):
+            if not (0.0 < g <= 100.0):
+                raise ValueError(f"gamma[{j}] = {g} must be in (0, 100]")
+        return self
+
+
+class ActuatorConfig(_Model):
+    """Actuator box U.
+
+    Husarion ROSbot 2 PRO datasheet: maximum translational velocity 1.0 m/s, maximum
+    rotational velocity 420 deg/s (7.33 rad/s). The box is symmetric (the robot can reverse).
+    """
+
+    v_max_mps: float = Field(1.0, gt=0.0, le=5.0)
+    w_max_rps: float = Field(7.33, gt=0.0, le=20.0)
+
+
+class Stage(_Model):
+    """One stage of the formation schedule: set points held for duration_s."""
+
+    duration_s: float = Field(gt=0.0, le=3600.0)
+    L_d_m: float = Field(gt=0.0, le=20.0)
+    alpha_d_rad: float = Field(ge=-math.pi, le=math.pi)
+
+
+def _paper_stages() -> tuple[Stage, ...]:
+    return (
+        Stage(duration_s=20.0, L_d_m=1.5, alpha_d_rad=0.0),
+        Stage(duration_s=20.0, L_d_m=1.5, alpha_d_rad=1.0),
+        Stage(duration_s=20.0, L_d_m=1.5, alpha_d_rad=0.0),
+    )
+
+
+class ScenarioConfig(_Model):
+    """Leader route and stage schedule (project decisions, paper.md)."""
+
+    stages: tuple[Stage, ...] = Field(default_factory=_paper_stages, min_length=1)
+    leader_speed_mps: float = Field(0.3, gt=0.0, le=1.0)
+    route_straight_m: float = Field(14.0, ge=0.0, le=100.0, description="length of each straight")
+    route_radius_m: float = Field(5.0, gt=0.5, le=50.0, description="radius of the half-circles")
+    initial_spacing_m: float = Field(1.5, gt=0.6, le=8.0, description="L of every pair at t=0")
+
+    @property
+    def duration_s(self) -> float:
+        return sum(s.duration_s for s in self.stages)
+
+
+class LinkConfig(_Model):
+    """Impairment of one leader-to-follower state link."""
+
+    drop_prob: float = Field(0.0, ge=0.0, le=1.0)
+    latency_ms: float = Field(0.0, ge=0.0, le=5000.0)
+    jitter_ms: float = Field(0.0, ge=0.0, le=5000.0)
+    seed: int = Field(0, ge=0)
+    stale_after_s: float = Field(0.5, gt=0.0, le=60.0, description="older leader state is stale")
+
+
+class EstimatorConfig(_Model):
+    """Bearing classes and temporal filter (paper Section V)."""
+
+    n_classes: int = Field(21, ge=3, le=255, description="FOV intervals; one more class = not in view")
+    class_order: Literal["phi_ascending", "phi_descending"] = Field(
+        "phi_ascending",
+        description="phi_ascending: class 0 is the rightmost interval (phi = -psi_max)",
+    )
+    k_f: float = Field(0.55, gt=0.0, le=1.0, description="temporal filter gain K_f")
+    image_size_px: int = Field(88, ge=8, le=512)
+    noise_L_std_m: float = Field(0.0, ge=0.0, le=1.0, description="kinematic chain: noise on L")
+    noise_phi_std_rad: float = Field(0.0, ge=0.0, le=0.5, description="kinematic chain: noise on phi")
+
+
+class PerceptionConfig(_Model):
+    """Learned estimator on the robot: CSRT tracker, double-box depth step, plausibility checks.
+
+    leader_face_offset_m is the horizontal distance from the part of the leader's body the
+    inner box sees to the leader's centre (half the length of the simulated Rosbot body); it
+    turns the visible-face range into L. The remaining fields are project decisions.
+    """
+
+    sigma_clip: float = Field(2.0, gt=0.5, le=5.0, description="depth sigma clipping threshold [std]")
+    sigma_iters: int = Field(5, ge=1, le=20)
+    min_depth_px: int = Field(6, ge=1, le=10000, description="fewer valid inner-box pixels = lost")
+    leader_face_offset_m: float = Field(0.1, ge=0.0, le=1.0)
+    leader_width_m: float = Field(0.235, gt=0.0, le=2.0, description="expected leader width for box checks")
+    leader_height_m: float = Field(0.22, gt=0.0, le=2.0, description="expected leader height for box checks")
+    ground_clearance_m: float = Field(0.03, ge=0.0, le=0.5, description="points lower than this are ground")
+    max_jump_m: float = Field(0.5, gt=0.0, le=10.0, description="larger frame-to-frame change of L = implausible")
+    bearing_tol_classes: float = Field(3.0, gt=0.0, le=50.0, description="tracker box vs MLP bearing tolerance")
+    lost_after_frames: int = Field(3, ge=1, le=1000, description="consecutive not-in-view frames that drop the track")
+    tracker_template_px: int = Field(64, ge=16, le=400, description="CSRT template size")
+    tracker_scales: int = Field(9, ge=1, le=65, description="CSRT number of scales")
+    int8_inference: bool = Field(True, description="dynamic int8 quantisation of the MLP at inference")
+
+
+class SimConfig(_Model):
+    """Fixed-step simulation."""
+
+    dt_s: float = Field(1.0 / 30.0, gt=0.0, le=0.5)
+    seed: int = Field(0, ge=0)
+
+
+class FovguardConfig(_Model):
+    camera: CameraConfig = CameraConfig()
+    controller: ControllerConfig = ControllerConfig()
+    cbf: CBFConfig = CBFConfig()
+    actuator: ActuatorConfig = ActuatorConfig()
+    scenario: ScenarioConfig = ScenarioConfig()
+    link: LinkConfig = LinkConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    sim: SimConfig = SimConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "FovguardConfig":
+        psi = self.camera.psi_max_rad
+        if self.cbf.margin_rad >= psi:
+            raise ValueError(f"cbf.margin_rad ({self.cbf.margin_rad}) must be below psi_max ({psi:.4f})")
+        if self.scenario.initial_spacing_m <= self.camera.depth_min_m + self.cbf.margin_m:
+            raise ValueError("scenario.initial_spacing_m must exceed camera.depth_min_m + cbf.margin_m")
+        return self
+
+
+def _one_line(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "config"
+    extra = f" (got {first['input']!r})" if "input" in first and not isinstance(first["input"], dict) else ""
+    more = f"; {err.error_count() - 1} more error(s)" if err.error_count() > 1 else ""
+    return f"{loc}: {first['msg']}{extra}{more}"
+
+
+def config_from_dict(data: dict) -> FovguardConfig:
+    """Validate a nested dict (as from TOML); raises ConfigError with a one-line reason."""
+    try:
+        return FovguardConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(f"invalid config: {_one_line(err)}") from None
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> FovguardConfig:
+    """Load a TOML file (or the defaults when path is None), then apply nested overrides."""
+    data: dict = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file not found: {p}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
+    for dotted, value in (overrides or {}).items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return config_from_dict(data)

@@ -1,0 +1,104 @@
+"""`fovguard bench qp`: cost of one CBF filter call, side by side with two common alternatives.
+
+All three solve the same QP on the same random states, interleaved call by call so that machine
+noise hits them alike:
+- filter:        CBFFilter.certify (OSQP set up once, updated in place, warm started);
+- fresh_setup:   a new OSQP problem set up and solved each call (sparse matrices built per call);
+- rebuilt:       the QP written the way CBF code usually is: a cvxpy problem built each call and
+                 solved with OSQP.
+Each time covers building the matrices from the state plus the solve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import osqp
+import cvxpy as cp
+from scipy import sparse
+
+from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows
+from agents.control.formation import FormationController
+from common.config import FovguardConfig
+
+BLOCK = 50
+HELP = "median/p99 microseconds of one CBF-QP filter call vs a fresh OSQP setup and a cvxpy rebuild"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--calls", type=int, default=3000, help="calls per variant")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _states(n: int, seed: int, cfg: FovguardConfig):
+    rng = np.random.default_rng(seed)
+    ctrl = FormationController(cfg.controller)
+    for _ in range(n):
+        m = Measurement(rng.uniform(0.8, 6.0), rng.uniform(-1.2, 1.2), rng.uniform(-0.5, 0.5))
+        u_l = np.array([rng.uniform(0.0, 0.6), rng.uniform(-0.4, 0.4)])
+        nominal = ctrl.command(*m, u_l, rng.uniform(1.0, 2.0), rng.uniform(-1.0, 1.0))
+        yield m, u_l, nominal
+
+
+def _stats(us: list[float]) -> dict:
+    a = np.asarray(us)
+    return {"median": round(float(np.median(a)), 2), "p99": round(float(np.percentile(a, 99)), 2)}
+
+
+def run(args: argparse.Namespace) -> dict:
+    cfg = FovguardConfig()
+    safe = SafeSet.from_config(cfg.camera, cfg.cbf)
+    filt = CBFFilter(safe, cfg.cbf, cfg.actuator, cfg.controller)
+    gamma, d = tuple(cfg.cbf.gamma), cfg.controller.d_m
+    ub = np.array([cfg.actuator.v_max_mps, cfg.actuator.w_max_rps])
+    P = np.diag([cfg.cbf.weight_v, cfg.cbf.weight_w])
+    eps = dict(eps_abs=cfg.cbf.eps, eps_rel=cfg.cbf.eps, max_iter=cfg.cbf.max_iter, polishing=False)
+    states = list(_states(args.calls, args.seed, cfg))
+    times: dict[str, list[float]] = {"filter": [], "fresh": [], "rebuilt": []}
+    sols: dict[str, list] = {"filter": [], "fresh": [], "rebuilt": []}
+
+    def fresh(m, u_l, nominal):
+        G, b, _ = constraint_rows(m, u_l, safe, gamma, d)
+        prob = osqp.OSQP()
+        A = sparse.csc_matrix(np.vstack([np.eye(2), G]))
+        prob.setup(sparse.csc_matrix(P), -P @ nominal, A, np.r_[-ub, b], np.r_[ub, np.full(4, np.inf)],
+                   verbose=False, **eps)
+        return prob.solve(raise_error=False).x
+
+    def rebuilt(m, u_l, nominal):
+        G, b, _ = constraint_rows(m, u_l, safe, gamma, d)
+        u = cp.Variable(2)
+        qp = cp.Problem(cp.Minimize(0.5 * cp.quad_form(u - nominal, P)), [G @ u >= b, u >= -ub, u <= ub])
+        qp.solve(solver=cp.OSQP, **eps)
+        return u.value
+
+    variants = {"filter": lambda m, u_l, n: filt.certify(n, m, u_l).u, "fresh": fresh, "rebuilt": rebuilt}
+    # Blocks of BLOCK calls per variant, interleaved: side by side in time, yet each variant runs
+    # with its own code and data in cache, as it would in a control loop.
+    for k in range(0, len(states), BLOCK):
+        for name, fn in variants.items():
+            for m, u_l, nominal in states[k : k + BLOCK]:
+                t0 = time.perf_counter()
+                x = fn(m, u_l, nominal)
+                times[name].append((time.perf_counter() - t0) * 1e6)
+                sols[name].append(x)
+    max_diff = max(
+        float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+        for other in ("fresh", "rebuilt")
+        for a, b in zip(sols["filter"], sols[other])
+        if b is not None
+    )
+    f, fr, rb = (_stats(times[k]) for k in ("filter", "fresh", "rebuilt"))
+    return {
+        "calls": args.calls,
+        "filter_us": f,
+        "fresh_setup_us": fr,
+        "rebuilt_us": rb,
+        "speedup_vs_fresh": round(fr["median"] / f["median"], 2),
+        "speedup_vs_rebuilt": round(rb["median"] / f["median"], 2),
+        "rebuilt_with": f"cvxpy {cp.__version__}: Problem built each call, solved with OSQP",
+        "max_abs_solution_difference": max_diff,
+        "osqp": osqp.__version__,
+    }

@@ -1,0 +1,40 @@
+"""`fovguard train`: train the bearing MLP on a dataset and keep the best checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from deploy.cli import UsageError
+
+NAME = "train"
+HELP = "train the bearing MLP on a dataset made with `fovguard dataset`"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset directory (common/shards format)")
+    p.add_argument("--out", required=True, help="model file to write, e.g. models/oval.pt")
+    p.add_argument("--epochs", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (one-cycle)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads while training")
+    p.add_argument("--limit", type=int, default=None, help="use at most this many images")
+
+
+def run(args: argparse.Namespace) -> int:
+    from agents.perception.train import TrainOptions, train
+
+    if args.epochs < 1 or args.batch_size < 1 or args.threads < 1 or not args.lr > 0:
+        raise UsageError("--epochs, --batch-size and --threads must be >= 1 and --lr > 0")
+    if args.limit is not None and args.limit < 2:
+        raise UsageError("--limit must be at least 2")
+    opts = TrainOptions(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
+                        threads=args.threads, limit=args.limit)
+    try:
+        summary = train(args.data, args.out, opts)
+    except (FileNotFoundError, ValueError) as err:
+        raise UsageError(str(err)) from None
+    summary.pop("history")
+    print(json.dumps(summary))
+    return 0

@@ -1,0 +1,108 @@
+"""Pinhole RGB-D camera at a robot's front point, rendered by pybullet's CPU (tiny) renderer.
+
+The optical centre is at the front point p + d (cos theta, sin theta), mount_height_m above the
+ground, looking along the robot heading with the image up = world z. Image convention: row 0 at
+the top, column 0 at the image left, which is the positive-bearing side (REP 103, y left). The
+horizontal FOV is exactly hfov_rad; the vertical FOV follows from the aspect ratio (square
+pixels). Depth is z-depth along the optical axis in metres, NaN outside [D_min, D_max].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from common.config import CameraConfig
+from common.geometry import Pose, front_point
+
+NEAR_M = 0.02  # near clip plane: well below D_min, so too-close leaders still render
+FAR_M = 120.0  # far clip plane: beyond every world's sky
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Arguments of the tiny renderer's single directional light."""
+
+    direction: tuple[float, float, float]
+    colour: tuple[float, float, float]
+    ambient: float
+    diffuse: float
+    specular: float
+
+
+@dataclass(frozen=True)
+class RawImage:
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float32 z-depth [m], NaN outside [D_min, D_max]
+    seg: np.ndarray  # (H, W) int32 body unique id per pixel, -1 for none
+
+
+class PinholeCamera:
+    """Intrinsics and extrinsics of the body-fixed camera; width x height pixels."""
+
+    def __init__(self, cam: CameraConfig, d_m: float, width: int, height: int) -> None:
+        if width < 8 or height < 8:
+            raise ValueError(f"camera resolution {width}x{height} is too small (min 8x8)")
+        self.cfg = cam
+        self.d = d_m
+        self.width = width
+        self.height = height
+        self.fx = (width / 2.0) / math.tan(cam.hfov_rad / 2.0)  # focal length [px], = fy
+        self.vfov_rad = 2.0 * math.atan((height / 2.0) / self.fx)
+        self.projection = p.computeProjectionMatrixFOV(
+            fov=math.degrees(self.vfov_rad), aspect=width / height, nearVal=NEAR_M, farVal=FAR_M
+        )
+
+    def optical_centre(self, pose: Pose) -> tuple[float, float, float]:
+        """World position [m] of the optical centre for a robot at `pose`."""
+        fx, fy = front_point(pose, self.d)
+        return fx, fy, self.cfg.mount_height_m
+
+    def view_matrix(self, pose: Pose) -> tuple[float, ...]:
+        eye = self.optical_centre(pose)
+        target = (eye[0] + math.cos(pose.theta), eye[1] + math.sin(pose.theta), eye[2])
+        return p.computeViewMatrix(eye, target, (0.0, 0.0, 1.0))
+
+    def column_of_bearing(self, phi: float) -> float:
+        """Continuous column coordinate (pixel k spans [k, k+1)) of bearing phi [rad], positive left."""
+        return self.width / 2.0 - self.fx * math.tan(phi)
+
+    def bearing_of_column(self, u: float) -> float:
+        """Bearing [rad] of continuous column coordinate u; the centre of pixel k is u = k + 0.5."""
+        return math.atan((self.width / 2.0 - u) / self.fx)
+
+    def linearise(self, buf: np.ndarray) -> np.ndarray:
+        """Depth buffer in [0, 1] -> z-depth [m] along the optical axis."""
+        return (FAR_M * NEAR_M / (FAR_M - (FAR_M - NEAR_M) * buf)).astype(np.float32)
+
+    def render(self, client: int, pose: Pose, light: Lighting, rng: np.random.Generator | None = None) -> RawImage:
+        """Render RGB, depth and segmentation from the camera of a robot at `pose`."""
+        _, _, rgba, buf, seg = p.getCameraImage(
+            self.width,
+            self.height,
+            self.view_matrix(pose),
+            self.projection,
+            lightDirection=light.direction,
+            lightColor=light.colour,
+            lightAmbientCoeff=light.ambient,
+            lightDiffuseCoeff=light.diffuse,
+            lightSpecularCoeff=light.specular,
+            shadow=0,
+            renderer=p.ER_TINY_RENDERER,
+            physicsClientId=client,
+        )
+        rgb = np.asarray(rgba, np.uint8).reshape(self.height, self.width, 4)[:, :, :3]
+        depth = self.linearise(np.asarray(buf, np.float32).reshape(self.height, self.width))
+        seg = np.asarray(seg, np.int32).reshape(self.height, self.width)
+        if rng is not None and self.cfg.rgb_noise_std > 0:
+            noisy = rgb.astype(np.float32) + rng.normal(0.0, self.cfg.rgb_noise_std, rgb.shape)
+            rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        else:
+            rgb = np.ascontiguousarray(rgb)
+        if rng is not None and self.cfg.depth_noise_std_m > 0:
+            depth = depth + rng.normal(0.0, self.cfg.depth_noise_std_m, depth.shape).astype(np.float32)
+        depth[(depth < self.cfg.depth_min_m) | (depth > self.cfg.depth_max_m)] = np.nan
+        return RawImage(rgb=rgb, depth=depth, seg=seg)

@@ -1,0 +1,72 @@
+"""Pair plots in the paper's layout: alpha (top), L (middle), phi (bottom) against time.
+
+CBF solid, baseline dashed; set points and FOV bounds dashed black; stage boundaries dotted.
+Inputs are the per-step arrays described in sim/metrics.py, one dict per controller.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from common.config import FovguardConfig  # noqa: E402
+
+_STYLE = {"cbf": dict(color="tab:blue", ls="-", lw=1.6), "baseline": dict(color="tab:orange", ls="--", lw=1.6)}
+_LABEL = {"cbf": "CBF-QP (proposed)", "baseline": "baseline (no filter)"}
+
+
+def plot_pairs(
+    runs: dict[str, dict], cfg: FovguardConfig, out: str | Path, pairs: list[int] | None = None, title: str = ""
+) -> Path:
+    """Write a PNG with one column per follower pair (0-based pair indices in `pairs`)."""
+    first = next(iter(runs.values()))
+    n_pairs = np.asarray(first["truth"]).shape[1]
+    pairs = list(range(n_pairs)) if pairs is None else pairs
+    fig, axes = plt.subplots(3, len(pairs), figsize=(6.2 * len(pairs), 7.5), sharex=True, squeeze=False)
+    psi, cam = cfg.camera.psi_max_rad, cfg.camera
+    starts = np.cumsum([s.duration_s for s in cfg.scenario.stages])[:-1]
+    for c, j in enumerate(pairs):
+        ax_a, ax_L, ax_p = axes[:, c]
+        for name, a in runs.items():
+            t, tr = np.asarray(a["t"]), np.asarray(a["truth"])
+            style = _STYLE.get(name, {})
+            ax_a.plot(t, tr[:, j, 1], label=_LABEL.get(name, name), **style)
+            ax_L.plot(t, tr[:, j, 0], **style)
+            ax_p.plot(t, tr[:, j, 2], **style)
+        a = first
+        t, sp = np.asarray(a["t"]), np.asarray(a["setpoint"])
+        ax_a.plot(t, sp[:, j, 1], "k--", lw=1.0, label="set point")
+        ax_L.plot(t, sp[:, j, 0], "k--", lw=1.0, label="set point")
+        ax_L.axhline(cam.depth_min_m, color="k", ls=":", lw=1.0, label="depth range")
+        for bound in (-psi, psi):
+            ax_p.axhline(bound, color="k", ls="--", lw=1.0, label="FOV bound" if bound > 0 else None)
+        for ax in (ax_a, ax_L, ax_p):
+            for s in starts:
+                ax.axvline(s, color="0.5", ls=":", lw=1.0)
+            ax.grid(alpha=0.3)
+        for k, (lo, hi) in enumerate(zip(np.r_[0.0, starts], np.r_[starts, t[-1]])):
+            ax_a.text((lo + hi) / 2, 1.02, f"stage {k + 1}", transform=ax_a.get_xaxis_transform(), ha="center", fontsize=9)
+        ax_a.set_ylabel("alpha [rad]")
+        ax_L.set_ylabel("L [m]")
+        ax_p.set_ylabel("phi [rad]")
+        ax_p.set_xlabel("time [s]")
+        ax_a.set_title(f"pair {j + 1}: robot {j} leads robot {j + 1}", pad=16)
+        ax_a.set_ylim(-1.6, 1.6)
+        ax_L.set_ylim(0.0, max(4.0, 1.5 * float(np.nanmax(sp[:, j, 0]))))
+        ax_p.set_ylim(-1.6, 1.6)
+        ax_a.legend(loc="lower left", fontsize=8)
+        ax_L.legend(loc="upper left", fontsize=8)
+        ax_p.legend(loc="lower left", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

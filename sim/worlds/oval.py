@@ -1,0 +1,97 @@
+"""The training world: an oval race track in daylight.
+
+The leader's route (cfg.scenario oval, centred at the origin) is the track's centre line. Asphalt
+with white edge lines and a dashed centre line, red and white kerbs, a gravel run-off, a low
+wall of advertising boards, a grandstand, a pit building and trees on grass, blue sky.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.config import FovguardConfig
+from sim.camera import Lighting
+from sim.scenario import OvalRoute
+from sim.worlds import textures as tx
+from sim.worlds.scene import Builder, Footprints, WorldSpec, route_frame
+
+TRACK_HALF_M = 1.6  # asphalt half-width
+KERB_M = 0.3
+WALL_LAT_M = 3.0  # lateral position of the outer wall
+TEXTURE_PX = 2048
+
+LIGHT = Lighting(direction=(0.4, 0.3, 1.0), colour=(1.0, 1.0, 0.95), ambient=0.6, diffuse=0.5, specular=0.05)
+
+
+def ground_texture(route: OvalRoute, extent_m: float, px: int = TEXTURE_PX) -> np.ndarray:
+    rng = np.random.default_rng(11)
+    X, Y = tx.ground_grid(extent_m, px)
+    lat, s = tx.oval_coords(route, X, Y)
+    img = np.empty((px, px, 3), np.float32)
+    grass = tx.noise((px, px), rng, 2.0, 0.12) + 0.06 * (np.floor((X + Y) / 2.0) % 2 == 0)  # mowing stripes
+    tx.paint(img, np.ones_like(lat, bool), (0.27, 0.55, 0.2), grass)
+    a = np.abs(lat)
+    tx.paint(img, (lat > TRACK_HALF_M + KERB_M) & (lat < WALL_LAT_M), (0.72, 0.65, 0.5), tx.noise((px, px), rng, 0.7, 0.15))
+    kerb = (a >= TRACK_HALF_M) & (a < TRACK_HALF_M + KERB_M)
+    red = (np.floor(s / 0.5) % 2) == 0
+    tx.paint(img, kerb & red, (0.85, 0.1, 0.1))
+    tx.paint(img, kerb & ~red, (0.95, 0.95, 0.95))
+    tx.paint(img, a < TRACK_HALF_M, (0.33, 0.33, 0.35), tx.noise((px, px), rng, 0.6, 0.1))
+    tx.paint(img, (a > TRACK_HALF_M - 0.15) & (a < TRACK_HALF_M - 0.07), (0.95, 0.95, 0.95))
+    tx.paint(img, (a < 0.04) & ((s % 2.0) < 1.0), (0.95, 0.95, 0.95))
+    start = (a < TRACK_HALF_M) & (s > 2.0) & (s < 2.4)  # chequered start/finish line
+    check = ((np.floor(s / 0.1) + np.floor(lat / 0.1)) % 2) == 0
+    tx.paint(img, start & check, (0.05, 0.05, 0.05))
+    tx.paint(img, start & ~check, (0.95, 0.95, 0.95))
+    return tx.to_uint8(img)
+
+
+def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
+    sc = cfg.scenario
+    route = OvalRoute(sc.route_straight_m, sc.route_radius_m)
+    extent = sc.route_straight_m / 2 + sc.route_radius_m + 14.0
+    fp = Footprints()
+    b.ground(extent, ground_texture(route, extent))
+    b.sky(0.95 * extent, 14.0, tx.sky(day=True, seed=3))
+
+    # Outer wall of advertising boards, one segment per ~1.5 m of route.
+    boards: list[list] = [[], [], []]
+    n_seg = max(8, int(route.length_m * (1 + WALL_LAT_M / sc.route_radius_m) / 1.5))
+    for k in range(n_seg):
+        s0, s1 = route.length_m * k / n_seg, route.length_m * (k + 1) / n_seg
+        x0, y0, _ = route_frame(route, s0, WALL_LAT_M)
+        x1, y1, _ = route_frame(route, s1, WALL_LAT_M)
+        cx, cy, yaw = (x0 + x1) / 2, (y0 + y1) / 2, math.atan2(y1 - y0, x1 - x0)
+        half = (math.hypot(x1 - x0, y1 - y0) / 2 + 0.02, 0.08, 0.25)
+        boards[k % 3].append(((cx, cy, 0.25), half, yaw))
+        fp.rects.append((cx, cy, yaw, half[0], half[1]))
+    for k, items in enumerate(boards):
+        b.boxes(items, (1.0, 1.0, 1.0, 1.0), b.texture(tx.billboard(20 + k)))
+
+    # Grandstand behind the top straight (stepped), pit building behind the bottom straight.
+    S, R = sc.route_straight_m, sc.route_radius_m
+    steps = [((0.0, R + 4.5 + 0.8 * j, 0.3 + 0.3 * j), (S / 2 + 1.5, 0.4, 0.3 + 0.3 * j), 0.0) for j in range(4)]
+    b.boxes(steps, (0.55, 0.57, 0.62, 1.0))
+    b.boxes([((0.0, R + 8.2, 2.0), (S / 2 + 1.5, 0.2, 2.0), 0.0)], (0.2, 0.3, 0.6, 1.0))
+    fp.rects.append((0.0, R + 5.9, 0.0, S / 2 + 1.5, 2.6))
+    b.boxes([((0.0, -R - 5.5, 1.2), (S / 2, 1.2, 1.2), 0.0)], (1.0, 1.0, 1.0, 1.0), b.texture(tx.billboard(7, 128)))
+    b.boxes([((0.0, -R - 5.5, 2.5), (S / 2 + 0.3, 1.5, 0.1), 0.0)], (0.8, 0.15, 0.1, 1.0))
+    fp.rects.append((0.0, -R - 5.5, 0.0, S / 2 + 0.3, 1.5))
+
+    # Trees around the track beyond the wall and the buildings.
+    rng = np.random.default_rng(5)
+    trunks, crowns = [], []
+    for k in range(18):
+        s = route.length_m * (k + rng.random() * 0.5) / 18
+        x, y, _ = route_frame(route, s, WALL_LAT_M + 2.5 + 4.0 * rng.random())
+        if fp.blocked(x, y, 0.8):
+            continue
+        h = 1.5 + rng.random()
+        trunks.append(((x, y, h / 2), 0.15, h))
+        crowns.append(((x, y, h + 0.6), 0.9 + 0.3 * rng.random()))
+        fp.circles.append((x, y, 0.3))
+    b.cylinders(trunks, (0.4, 0.26, 0.13, 1.0))
+    b.spheres(crowns, (0.15, 0.45, 0.15, 1.0))
+    return WorldSpec("oval", route, LIGHT, extent, WALL_LAT_M - 0.3, fp)

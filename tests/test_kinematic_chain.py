@@ -1,0 +1,94 @@
+"""2- and 3-robot kinematic chains through the three stages: CBF safe, baseline not."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from common.config import FovguardConfig, load_config
+from sim.kinematic import run_chain
+from sim.metrics import compute_metrics
+
+CFG = FovguardConfig()
+
+
+@pytest.fixture(scope="module")
+def runs():
+    out = {}
+    for n in (2, 3):
+        for kind in ("cbf", "baseline"):
+            log = run_chain(CFG, n, kind)
+            out[n, kind] = compute_metrics(log.arrays(), CFG, kind, "oracle", n, links=log.links)
+    return out
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_cbf_keeps_every_leader_in_view(runs, n):
+    m = runs[n, "cbf"]
+    assert len(m["pairs"]) == n - 1
+    for p in m["pairs"]:
+        assert p["fov_violation_steps"] == 0
+        assert min(p["min_h"]) >= 0.0
+        assert p["qp_slack_max"] == 0.0
+        # Filter idle in stage 1, working in stage 2 where the set point conflicts with the FOV.
+        assert p["stages"][0]["filter_active_fraction"] == 0.0
+        assert p["stages"][1]["filter_active_fraction"] > 0.5
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_baseline_loses_the_leader_in_stage_2(runs, n):
+    m = runs[n, "baseline"]
+    p = m["pairs"][0]
+    assert p["stages"][0]["fov_violation_steps"] == 0
+    assert p["stages"][1]["fov_violation_steps"] > 0
+    t1, t2 = m["stage_starts_s"][1], m["stage_starts_s"][2]
+    assert t1 <= p["first_violation_s"] < t2
+
+
+def test_cbf_tracks_set_points_when_nothing_conflicts(runs):
+    for p in runs[3, "cbf"]["pairs"]:
+        st1, st3 = p["stages"][0], p["stages"][2]
+        assert st1["settled_abs_L_m"] < 0.01 and st1["settled_abs_alpha_rad"] < 0.01
+        assert st3["settled_abs_L_m"] < 0.05 and st3["settled_abs_alpha_rad"] < np.radians(3.0)
+
+
+def test_drop_and_latency_reach_the_chain():
+    cfg = load_config(None, {"link.drop_prob": 0.3, "link.latency_ms": 100.0})
+    log = run_chain(cfg, 3, "cbf", duration_s=20.0)
+    links = log.links
+    assert links["dropped"] > 0.2 * links["sent"]
+    assert links["delivered"] < links["sent"] - links["dropped"] + 1  # latency holds some back
+    m = compute_metrics(log.arrays(), cfg, "cbf", "oracle", 3, links=links)
+    assert all(p["fov_violation_steps"] == 0 for p in m["pairs"])
+
+
+def test_noise_on_measurements_keeps_the_cbf_safe():
+    cfg = load_config(None, {"estimator.noise_L_std_m": 0.02, "estimator.noise_phi_std_rad": 0.02})
+    log = run_chain(cfg, 2, "cbf")
+    a = log.arrays()
+    assert np.nanstd(a["est"][:, 0, 2] - a["truth"][:, 0, 2]) > 0.005  # the noise is there
+    m = compute_metrics(a, cfg, "cbf", "oracle", 2)
+    assert m["pairs"][0]["fov_violation_steps"] == 0
+
+
+def test_cli_compare_writes_metrics_and_plot(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "kinematic", "--robots", "3", "--compare", "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert set(doc) == {"cbf", "baseline"}
+    for kind, m in doc.items():
+        assert m["controller"] == kind and m["estimator"] == "oracle" and m["robots"] == 3
+        assert m["duration_s"] == pytest.approx(60.0)
+        for p in m["pairs"]:
+            for key in ("follower", "fov_violation_steps", "fov_violation_s", "min_h", "rmse_L_m",
+                        "rmse_alpha_rad", "filter_active_fraction", "qp_slack_max"):
+                assert key in p
+            assert len(p["min_h"]) == 4 and len(p["rmse_L_m"]) == 3
+    png = (out / "pairs.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000

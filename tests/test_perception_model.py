@@ -1,0 +1,151 @@
+"""Bearing MLP: architecture, model files (settings refused on mismatch), training and scoring.
+
+The data here is a synthetic shard set written with common.shards: a coloured block on a
+random background, at the image column a pinhole camera would see a leader at bearing phi.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents.perception.bearing import BearingEstimator
+from agents.perception.evaluate import evaluate, scores
+from agents.perception.mlp import BearingMLP
+from agents.perception.model_io import ModelError, load_model, save_model, settings_from_config
+from agents.perception.train import TrainOptions, train
+from common import shards
+from common.config import load_config
+from common.labels import BearingClasses
+from deploy.cli import main
+
+CFG = load_config()
+CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
+
+
+def write_synthetic(out: Path, n: int, seed: int, size: int = 88) -> None:
+    """n images: block of random width at the column of bearing phi (1 in 8 out of view)."""
+    rng = np.random.default_rng(seed)
+    out.mkdir(parents=True)
+    f = (size / 2) / math.tan(CLASSES.psi_max_rad)
+    images = rng.integers(0, 90, (n, size, size, 3)).astype(np.uint8)
+    phi = rng.uniform(-CLASSES.psi_max_rad, CLASSES.psi_max_rad, n).astype(np.float32)
+    out_of_view = rng.random(n) < 1 / 8
+    phi[out_of_view] = np.float32(np.nan)
+    labels = np.array([CLASSES.label(float(p)) for p in phi])
+    for i in range(n):
+        if out_of_view[i]:
+            continue
+        u = size / 2 - f * math.tan(float(phi[i]))  # positive phi = left = small column
+        half = rng.uniform(3, 8)
+        x0, x1 = int(round(u - half)), int(round(u + half))
+        images[i, 35:55, max(x0, 0):max(x1, 0)] = (230, 40, 40)
+    L = np.full(n, 2.0, np.float32)
+    name = shards.write_shard(out, 0, images, labels, phi=phi, L=L, alpha=np.zeros(n, np.float32))
+    shards.write_meta(out, {"env": "synthetic", "split": "train", "seed": seed, "image_size": size, "n": n,
+                            "camera": CFG.camera.model_dump(), "classes": {"n": CLASSES.n, "class_order": CFG.estimator.class_order},
+                            "counts": np.bincount(labels, minlength=CLASSES.n_outputs).tolist(), "shards": [name]})
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("perc")
+    write_synthetic(root / "train", 1600, seed=1)
+    write_synthetic(root / "test", 400, seed=2)
+    summary = train(root / "train", root / "m.pt", TrainOptions(epochs=6, seed=0, progress=False))
+    return root, summary
+
+
+def test_mlp_is_the_papers():
+    m = BearingMLP(88, 22)
+    sizes = [(l.in_features, l.out_features) for l in m.net if isinstance(l, torch.nn.Linear)]
+    assert sizes == [(3 * 88 * 88, 1024), (1024, 512), (512, 256), (256, 22)]
+    assert m(torch.zeros(2, 3, 88, 88)).shape == (2, 22)
+
+
+def test_trained_model_beats_chance_on_held_out(trained):
+    root, summary = trained
+    assert Path(summary["model"]).is_file() and summary["epoch"] >= 1
+    r = evaluate(root / "m.pt", root / "test")
+    chance = 1 / CLASSES.n_outputs
+    assert r["n"] == 400
+    assert r["accuracy"] > 8 * chance, r
+    assert r["within_one"] > 0.8, r
+    assert r["mae_deg"] < 3.0, r
+    assert r["not_in_view_recall"] > 0.8 and r["not_in_view_precision"] > 0.8, r
+
+
+def test_int8_and_fp32_models_agree(trained):
+    root, _ = trained
+    model, _ = load_model(root / "m.pt", settings_from_config(CFG))
+    data = shards.load(root / "test")
+    a, _ = BearingEstimator(model, CLASSES, int8=False).predict_batch(data.images)
+    b, _ = BearingEstimator(model, CLASSES, int8=True).predict_batch(data.images)
+    assert np.mean(a == b) > 0.95
+
+
+def test_training_is_reproducible(tmp_path):
+    write_synthetic(tmp_path / "d", 300, seed=3)
+    opts = TrainOptions(epochs=1, seed=4, batch_size=64, progress=False)
+    train(tmp_path / "d", tmp_path / "a.pt", opts)
+    train(tmp_path / "d", tmp_path / "b.pt", opts)
+    sa = torch.load(tmp_path / "a.pt", weights_only=True)["state_dict"]
+    sb = torch.load(tmp_path / "b.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    train(tmp_path / "d", tmp_path / "c.pt", TrainOptions(epochs=1, seed=5, batch_size=64, progress=False))
+    sc = torch.load(tmp_path / "c.pt", weights_only=True)["state_dict"]
+    assert not torch.equal(sa["net.1.weight"], sc["net.1.weight"])
+
+
+@pytest.mark.parametrize("override, key", [
+    ({"camera.hfov_rad": 1.2}, "hfov_rad"),
+    ({"estimator.n_classes": 15}, "n_classes"),
+    ({"camera.width_px": 640}, "camera_width_px"),
+    ({"camera.depth_max_m": 6.0}, "depth_max_m"),
+    ({"estimator.class_order": "phi_descending"}, "class_order"),
+])
+def test_model_with_other_settings_is_refused(tmp_path, override, key):
+    path = tmp_path / "m.pt"
+    save_model(path, BearingMLP(88, 22), settings_from_config(CFG), {})
+    load_model(path, settings_from_config(CFG))  # matching settings load
+    with pytest.raises(ModelError, match=key) as err:
+        load_model(path, settings_from_config(load_config(overrides=override)))
+    assert "\n" not in str(err.value)
+
+
+def test_missing_or_foreign_model_file_refused(tmp_path):
+    with pytest.raises(ModelError, match="not found"):
+        load_model(tmp_path / "none.pt", settings_from_config(CFG))
+    (tmp_path / "junk.pt").write_bytes(b"not a model")
+    with pytest.raises(ModelError, match="not a readable model"):
+        load_model(tmp_path / "junk.pt", settings_from_config(CFG))
+
+
+def test_scores_by_hand():
+    nv = CLASSES.not_in_view
+    labels = np.array([0, 5, 10, nv, nv, 20])
+    pred = np.array([0, 6, nv, nv, 3, 20])
+    phi = np.array([CLASSES.centre(0), CLASSES.centre(5), 0.0, np.nan, np.nan, CLASSES.centre(20)])
+    s = scores(CLASSES, labels, pred, phi)
+    assert s["accuracy"] == pytest.approx(3 / 6)
+    assert s["within_one"] == pytest.approx(4 / 6)
+    assert s["mae_n"] == 3
+    assert s["mae_deg"] == pytest.approx(math.degrees(CLASSES.width_rad) / 3)
+    assert s["not_in_view_precision"] == pytest.approx(1 / 2)
+    assert s["not_in_view_recall"] == pytest.approx(1 / 2)
+
+
+def test_cli_train_and_eval(tmp_path, trained, capsys):
+    root, _ = trained
+    write_synthetic(tmp_path / "d", 200, seed=6)
+    assert main(["train", "--data", str(tmp_path / "d"), "--out", str(tmp_path / "m.pt"), "--epochs", "1"]) == 0
+    capsys.readouterr()
+    assert main(["eval", "--model", str(root / "m.pt"), "--data", str(root / "test"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"accuracy", "within_one", "mae_deg", "not_in_view_precision", "not_in_view_recall", "n"} <= out.keys()
+    assert out["n"] == 400
+    assert main(["eval", "--model", str(tmp_path / "none.pt"), "--data", str(root / "test")]) == 2
+    assert "not found" in capsys.readouterr().err
