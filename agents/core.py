@@ -60,16 +60,6 @@ class StepOutput:
     diagnostics: dict = field(default_factory=dict)
 
 
-class _StopRamp:
-    """Scales the last command linearly to zero over ramp_s, from when stopping began."""
-
-    def __init__(self, ramp_s: float) -> None:
-        self.ramp_s = ramp_s
-
-    def scale(self, elapsed_s: float) -> float:
-        return max(0.0, 1.0 - elapsed_s / self.ramp_s)
-
-
 class FollowerCore:
     """Estimate -> alpha from headings -> formation controller -> safety filter."""
 
@@ -82,16 +72,17 @@ class FollowerCore:
         self.schedule = StageSchedule.from_config(cfg.scenario)
         self.stale_after_s = cfg.link.stale_after_s
         self.hold_lost_s = cfg.controller.hold_lost_s
-        self.ramp = _StopRamp(cfg.controller.stop_ramp_s)
+        self.stop_ramp_s = cfg.controller.stop_ramp_s
         self.last_u = np.zeros(2)
         self._last_seen_t: float | None = None
         self._stop_from: tuple[float, np.ndarray] | None = None  # (t, command) when stopping began
 
     def _stopping(self, t: float, mode: str, est: PerceptionEstimate | None, diag: dict) -> StepOutput:
+        """Ramp the command that was running when stopping began linearly to zero."""
         if self._stop_from is None:
             self._stop_from = (t, self.last_u.copy())
         t0, u0 = self._stop_from
-        u = u0 * self.ramp.scale(t - t0)
+        u = u0 * max(0.0, 1.0 - (t - t0) / self.stop_ramp_s)
         self.last_u = u
         return StepOutput(u=u, u_nominal=np.zeros(2), result=None, estimate=est, mode=mode, diagnostics=diag)
 

@@ -35,9 +35,10 @@ def plot_pairs(
         for name, a in runs.items():
             t, tr = np.asarray(a["t"]), np.asarray(a["truth"])
             style = _STYLE.get(name, {})
-            ax_a.plot(t, tr[:, j, 1], label=_LABEL.get(name, name), **style)
+            # Unwrapped, so that an angle crossing +-pi is a continuous line, not a vertical jump.
+            ax_a.plot(t, np.unwrap(tr[:, j, 1]), label=_LABEL.get(name, name), **style)
             ax_L.plot(t, tr[:, j, 0], **style)
-            ax_p.plot(t, tr[:, j, 2], **style)
+            ax_p.plot(t, np.unwrap(tr[:, j, 2]), **style)
         a = first
         t, sp = np.asarray(a["t"]), np.asarray(a["setpoint"])
         ax_a.plot(t, sp[:, j, 1], "k--", lw=1.0, label="set point")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -74,7 +74,6 @@ class FilterResult:
     slack: float = 0.0  # largest barrier relaxation needed (0 when the QP was feasible)
     status: str = "passthrough"
     solve_us: float = 0.0
-    extra: dict = field(default_factory=dict)
 
 
 class SafetyFilter(Protocol):
