@@ -34,6 +34,9 @@ class CameraConfig(_Model):
     mount_height_m: float = Field(0.12, ge=0.0, le=1.0, description="optical centre above ground")
     depth_noise_std_m: float = Field(0.0, ge=0.0, le=0.5)
     rgb_noise_std: float = Field(0.0, ge=0.0, le=64.0, description="pixel noise, 0-255 scale")
+    mlp_width_px: int = Field(160, ge=8, le=1920, description="RGB frame the bearing MLP sees before "
+                              "to_model_input: datasets are rendered at it and robots must feed the MLP at it")
+    mlp_height_px: int = Field(120, ge=8, le=1080)
 
     @property
     def psi_max_rad(self) -> float:
@@ -183,6 +186,39 @@ class SimConfig(_Model):
     seed: int = Field(0, ge=0)
 
 
+class BusConfig(_Model):
+    """Zenoh transport of the distributed runtime (common/bus.py).
+
+    With listen and connect both empty the processes meet on one loopback hub: the simulator
+    listens on `hub`, every other process connects to it (and listens on a free loopback port
+    that gossip advertises, so robots talk to each other directly). Multicast scouting is off
+    unless asked for, so runs on one machine never find each other by accident.
+    """
+
+    mode: Literal["peer", "client"] = Field("peer", description="client: every message goes through a router")
+    hub: str = Field("tcp/127.0.0.1:7447", min_length=5, description="default meeting endpoint")
+    listen: tuple[str, ...] = Field((), description="explicit listen endpoints, e.g. tcp/0.0.0.0:7447")
+    connect: tuple[str, ...] = Field((), description="explicit endpoints to connect to (router or peers)")
+    multicast_scouting: bool = False
+    run: str = Field("default", pattern=r"^[A-Za-z0-9_\-]{1,64}$", description="key prefix fovguard/<run>/...")
+
+
+class RuntimeConfig(_Model):
+    """Clocks and rates of the simulator and robot processes (sim/node.py, agents/node.py)."""
+
+    clock: Literal["realtime", "lockstep"] = Field(
+        "realtime", description="realtime: paced to the wall clock; lockstep: each camera tick waits for every command"
+    )
+    odom_rate_hz: float = Field(30.0, gt=0.0, le=1000.0)
+    cmd_timeout_s: float = Field(0.3, gt=0.0, le=10.0, description="a robot whose last command is older stops")
+    lockstep_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="longest wait for one tick's commands")
+    start_timeout_s: float = Field(60.0, gt=0.0, le=600.0, description="longest wait for every robot process")
+    camera_robots: Literal["followers", "all"] = Field(
+        "followers", description="whose cameras are rendered: robot 0 has no leader to look at"
+    )
+    rerun_image_every: int = Field(3, ge=1, le=1000, description="log every k-th camera image to Rerun")
+
+
 class FovguardConfig(_Model):
     camera: CameraConfig = CameraConfig()
     controller: ControllerConfig = ControllerConfig()
@@ -193,6 +229,8 @@ class FovguardConfig(_Model):
     estimator: EstimatorConfig = EstimatorConfig()
     perception: PerceptionConfig = PerceptionConfig()
     sim: SimConfig = SimConfig()
+    bus: BusConfig = BusConfig()
+    runtime: RuntimeConfig = RuntimeConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> "FovguardConfig":

@@ -1,23 +1,28 @@
 """A pybullet world with a chain of camera-equipped robots, rendered headless on the CPU.
 
-Robot 0 leads robot 1, robot i-1 leads robot i. Robots are moved kinematically with set_poses
-(world frame poses, e.g. from sim.unicycle.integrate_unicycle); there is no physics stepping.
-Each World owns its own pybullet DIRECT client, so several can live in one process.
+Robot 0 leads robot 1, robot i-1 leads robot i. Robots are moved kinematically: set_poses
+(world-frame poses) or step (commands through sim.unicycle's actuator clip and exact arc);
+there is no physics stepping. Each World owns its own pybullet DIRECT client, so several can
+live in one process. Robots feed the bearing MLP with frames rendered at
+cfg.camera.mlp_width_px x mlp_height_px (render(i, w, h)), the resolution datasets use.
 """
 
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Iterator
 
 import numpy as np
 import pybullet as p
 
 from common.config import FovguardConfig
 from common.geometry import Pose
-from sim.camera import PinholeCamera, RawImage
+from sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
 from sim.robot import build_robot, place
 from sim.scenario import OvalRoute, initial_chain
+from sim.unicycle import clip_command, integrate_unicycle
 from sim.worlds import build_world
 from sim.worlds.scene import Builder, WorldSpec
 
@@ -30,6 +35,29 @@ def min_visible_px(width: int, height: int) -> int:
     segmentation mask: 20 px at 320x240, scaled with the pixel count, never below 3
     (5 px at 160x120, 3 px at 88x88)."""
     return max(3, round(REFERENCE_MIN_PX * width * height / REFERENCE_PX))
+
+
+def lit_texture(builder: Builder, texture: np.ndarray, light: Lighting) -> np.ndarray:
+    """A horizontal texture as the tiny renderer lights it: with one directional light and a
+    flat ground every texel gets the same gain per channel, measured once by rendering a
+    uniform grey quad (value 200) seen from straight above."""
+    grey = 200
+    quad = builder.mesh([[-1, -1, -100], [1, -1, -100], [1, 1, -100], [-1, 1, -100]], [0, 1, 2, 0, 2, 3],
+                        [[0, 0], [1, 0], [1, 1], [0, 1]], [[0.0, 0.0, 1.0]] * 4,
+                        builder.texture(np.full((4, 4, 3), grey, np.uint8)))
+    view = p.computeViewMatrix((0.0, 0.0, -99.5), (0.0, 0.0, -100.0), (0.0, 1.0, 0.0))
+    proj = p.computeProjectionMatrixFOV(30.0, 1.0, 0.1, 2.0)
+    _, _, rgba, _, seg = p.getCameraImage(
+        8, 8, view, proj, lightDirection=light.direction, lightColor=light.colour,
+        lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular,
+        shadow=0, renderer=p.ER_TINY_RENDERER, physicsClientId=builder.client,
+    )
+    p.removeBody(quad, physicsClientId=builder.client)
+    seg = np.asarray(seg).reshape(8, 8)
+    if not (seg == quad).all():
+        raise RuntimeError("ground lighting calibration: the calibration quad does not fill the view")
+    gain = np.asarray(rgba, np.float32).reshape(8, 8, 4)[:, :, :3].reshape(-1, 3).mean(axis=0) / grey
+    return np.minimum(np.floor(texture.astype(np.float32) * gain + 1e-3), 255).astype(np.uint8)
 
 
 @dataclass
@@ -60,6 +88,8 @@ class World:
             raise
         self.env = env
         self.route: OvalRoute = self.spec.route
+        ground = lit_texture(self._builder, self.spec.ground, self.spec.light)
+        self.backdrop = Backdrop(ground=ground, extent_m=self.spec.extent_m, sky=self.spec.sky)
         self.width = width or cfg.camera.width_px
         self.height = height or cfg.camera.height_px
         self._cameras: dict[tuple[int, int], PinholeCamera] = {}
@@ -68,6 +98,7 @@ class World:
         self.rng = np.random.default_rng(seed)
         self.stamp = 0.0
         self._last: list[RawImage | None] = [None] * n_robots
+        self._fresh = [False] * n_robots  # last frame of robot i shows the current poses
         self._poses: list[Pose] = []
         self.set_poses(initial_chain(self.route, n_robots, cfg.scenario.initial_spacing_m, cfg.controller.d_m))
 
@@ -92,11 +123,25 @@ class World:
         self._poses = [Pose(float(ps.x), float(ps.y), float(ps.theta)) for ps in poses]
         for body, ps in zip(self.bodies, self._poses):
             place(self.client, body, ps)
+        self._fresh = [False] * self.n_robots
         if stamp is not None:
             self.stamp = float(stamp)
 
     def poses(self) -> list[Pose]:
         return list(self._poses)
+
+    def step(self, commands: list[np.ndarray], dt: float) -> list[np.ndarray]:
+        """Drive every robot for dt [s] with its body-frame command [v m/s, omega rad/s], clipped
+        to the actuator box; advances the stamp. Returns the commands actually executed."""
+        if len(commands) != self.n_robots:
+            raise ValueError(f"expected {self.n_robots} commands, got {len(commands)}")
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        applied = [clip_command(np.asarray(u, float), self.cfg.actuator) for u in commands]
+        if not all(np.isfinite(u).all() for u in applied):
+            raise ValueError("commands must be finite")
+        self.set_poses([integrate_unicycle(ps, u, dt) for ps, u in zip(self._poses, applied)], self.stamp + dt)
+        return applied
 
     def _check(self, i: int) -> None:
         if not 0 <= i < self.n_robots:
@@ -107,14 +152,50 @@ class World:
         """RGB, depth and segmentation mask of robot i's camera (truth: the mask is not a sensor)."""
         self._check(i)
         cam = self.camera_at(width or self.width, height or self.height)
-        raw = cam.render(self.client, self._poses[i], self.spec.light, self.rng if noise else None)
+        raw = cam.render(self.client, self._poses[i], self.spec.light, self.backdrop, self.rng if noise else None)
         self._last[i] = raw
+        self._fresh[i] = True
         return raw
+
+    def rendered(self, i: int) -> bool:
+        """True when robot i's last rendered frame was taken at the current poses."""
+        self._check(i)
+        return self._fresh[i]
 
     def render(self, i: int, width: int | None = None, height: int | None = None) -> CameraFrame:
         """Camera frame of robot i (body-fixed, at its front point, facing theta)."""
         raw = self.render_raw(i, width, height)
         return CameraFrame(rgb=raw.rgb, depth=raw.depth, stamp=self.stamp)
+
+    @contextmanager
+    def rasterised_ground(self) -> Iterator[int]:
+        """Temporarily add the ground as pybullet geometry (body id yielded): for views other
+        than the robot cameras, and to check the composited ground against the rasteriser."""
+        body = self._builder.ground(self.spec.extent_m, self.spec.ground)
+        try:
+            yield body
+        finally:
+            p.removeBody(body, physicsClientId=self.client)
+
+    def render_birdseye(self, width: int, height: int, half_width_m: float,
+                        centre: tuple[float, float] | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 top-down view centred on `centre` (default: the route's centre), image
+        up = world +y, spanning 2 * half_width_m metres across (a perspective camera high above;
+        for figures)."""
+        cx, cy = centre if centre is not None else (self.route.cx, self.route.cy)
+        z = min(30.0, 0.9 * self.spec.extent_m, 4.0 * half_width_m)
+        fov_h = 2.0 * math.atan(half_width_m / z)
+        fov_v = 2.0 * math.atan(math.tan(fov_h / 2) * height / width)
+        view = p.computeViewMatrix((cx, cy, z), (cx, cy, 0.0), (0.0, 1.0, 0.0))
+        proj = p.computeProjectionMatrixFOV(math.degrees(fov_v), width / height, 1.0, 2.0 * z)
+        lt = self.spec.light
+        with self.rasterised_ground():
+            _, _, rgba, _, _ = p.getCameraImage(
+                width, height, view, proj, lightDirection=lt.direction, lightColor=lt.colour,
+                lightAmbientCoeff=lt.ambient, lightDiffuseCoeff=lt.diffuse, lightSpecularCoeff=lt.specular,
+                shadow=0, renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client,
+            )
+        return np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(height, width, 4)[:, :, :3])
 
     def leader_pixels(self, i: int) -> int:
         """Number of pixels of robot i-1 in robot i's last rendered frame (0 for robot 0)."""

@@ -46,7 +46,10 @@ def write_synthetic(out: Path, n: int, seed: int, size: int = 88) -> None:
     L = np.full(n, 2.0, np.float32)
     name = shards.write_shard(out, 0, images, labels, phi=phi, L=L, alpha=np.zeros(n, np.float32))
     shards.write_meta(out, {"env": "synthetic", "split": "train", "seed": seed, "image_size": size, "n": n,
-                            "camera": CFG.camera.model_dump(), "classes": {"n": CLASSES.n, "class_order": CFG.estimator.class_order},
+                            "camera": {"width_px": CFG.camera.mlp_width_px, "height_px": CFG.camera.mlp_height_px,
+                                       "hfov_rad": CFG.camera.hfov_rad, "depth_min_m": CFG.camera.depth_min_m,
+                                       "depth_max_m": CFG.camera.depth_max_m},
+                            "classes": {"n": CLASSES.n, "order": CFG.estimator.class_order},
                             "counts": np.bincount(labels, minlength=CLASSES.n_outputs).tolist(), "shards": [name]})
 
 
@@ -103,7 +106,7 @@ def test_training_is_reproducible(tmp_path):
 @pytest.mark.parametrize("override, key", [
     ({"camera.hfov_rad": 1.2}, "hfov_rad"),
     ({"estimator.n_classes": 15}, "n_classes"),
-    ({"camera.width_px": 640}, "camera_width_px"),
+    ({"camera.mlp_width_px": 320}, "mlp_width_px"),
     ({"camera.depth_max_m": 6.0}, "depth_max_m"),
     ({"estimator.class_order": "phi_descending"}, "class_order"),
 ])

@@ -1,5 +1,8 @@
 """Bearing estimate phi from one RGB frame: preprocess, MLP, class centre, softmax confidence.
 
+Preprocessing: the frame is area-downscaled to the resolution the training images were
+rendered at (camera.mlp_width_px x mlp_height_px) and then common.image.to_model_input.
+
 phi is the centre [rad] of the most probable FOV interval (positive = leader to the left,
 common.labels); the not-in-view class gives phi = NaN. Inference runs under
 torch.inference_mode; with int8=True the Linear layers are dynamically quantised to int8
@@ -13,6 +16,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -41,11 +45,13 @@ def quantize_int8(model: BearingMLP) -> nn.Module:
 class BearingEstimator:
     """Wraps a trained BearingMLP for frame-by-frame and batch inference."""
 
-    def __init__(self, model: BearingMLP, classes: BearingClasses, int8: bool = True) -> None:
+    def __init__(self, model: BearingMLP, classes: BearingClasses, int8: bool = True,
+                 mlp_size: tuple[int, int] | None = None) -> None:
         if classes.n_outputs != model.net[-1].out_features:
             raise ValueError(f"model has {model.net[-1].out_features} outputs, classes need {classes.n_outputs}")
         self.classes = classes
         self.image_size = model.image_size
+        self.mlp_size = mlp_size  # (width, height) frames are area-downscaled to first, as the datasets were rendered
         self.net = quantize_int8(model.eval()) if int8 else model.eval()
 
     def probabilities(self, images: np.ndarray) -> np.ndarray:
@@ -64,6 +70,8 @@ class BearingEstimator:
 
     def read(self, rgb: np.ndarray) -> BearingReading:
         """Classify one camera frame (H, W, 3) uint8 RGB."""
+        if self.mlp_size is not None and (rgb.shape[1], rgb.shape[0]) != self.mlp_size:
+            rgb = cv2.resize(rgb, self.mlp_size, interpolation=cv2.INTER_AREA)
         p = self.probabilities(to_model_input(rgb, self.image_size))[0]
         k = int(p.argmax())
         return BearingReading(k, self.classes.centre(k), float(p[k]))

@@ -19,15 +19,14 @@ def dataset_settings(meta: dict) -> dict:
     """Model settings (agents.perception.model_io) of the camera and classes a dataset used."""
     cam, cls = meta.get("camera") or {}, meta.get("classes") or {}
     try:
-        order = cls.get("class_order") or ("phi_ascending" if cls.get("ascending", True) else "phi_descending")
         return {
             "hfov_rad": float(cam["hfov_rad"]),
             "depth_min_m": float(cam["depth_min_m"]),
             "depth_max_m": float(cam["depth_max_m"]),
-            "camera_width_px": int(cam["width_px"]),
-            "camera_height_px": int(cam["height_px"]),
-            "n_classes": int(cls["n"] if "n" in cls else cls["n_classes"]),
-            "class_order": order,
+            "mlp_width_px": int(cam["width_px"]),  # the dataset's render resolution
+            "mlp_height_px": int(cam["height_px"]),
+            "n_classes": int(cls["n"]),
+            "class_order": cls["order"],
             "image_size": int(meta["image_size"]),
         }
     except KeyError as err:

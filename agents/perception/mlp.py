@@ -28,8 +28,8 @@ class BearingMLP(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, 3, S, S) float32 in [0, 1] -> (B, n_outputs) logits."""
-        return self.net(x)
+        """x: (B, 3, S, S) float32 in [0, 1] -> (B, n_outputs) logits (inputs centred to [-2, 2])."""
+        return self.net((x - 0.5) * 4.0)
 
 
 def to_tensor(images: np.ndarray) -> torch.Tensor:

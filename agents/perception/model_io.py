@@ -1,8 +1,8 @@
 """Model files: the MLP's state_dict plus the camera and class settings it was trained for.
 
 A model file is a torch.save'd dict {"format", "settings", "state_dict", "info"}; settings
-hold the camera hfov [rad], depth range [m], camera resolution [px] of the dataset, the
-number and order of the bearing classes and the MLP input size [px]. Loading checks them
+hold the camera hfov [rad], depth range [m], the resolution [px] the dataset was rendered at
+(camera.mlp_width_px x mlp_height_px, which robots downscale their frames to), the number and order of the bearing classes and the MLP input size [px]. Loading checks them
 against the run's configuration and refuses a mismatch with a one-line ModelError.
 """
 
@@ -18,7 +18,7 @@ from common.config import ConfigError, FovguardConfig
 
 FORMAT = 1
 _FLOAT_KEYS = ("hfov_rad", "depth_min_m", "depth_max_m")
-_EXACT_KEYS = ("n_classes", "class_order", "image_size", "camera_width_px", "camera_height_px")
+_EXACT_KEYS = ("n_classes", "class_order", "image_size", "mlp_width_px", "mlp_height_px")
 
 
 class ModelError(ConfigError):
@@ -31,8 +31,8 @@ def settings_from_config(cfg: FovguardConfig) -> dict:
         "hfov_rad": cfg.camera.hfov_rad,
         "depth_min_m": cfg.camera.depth_min_m,
         "depth_max_m": cfg.camera.depth_max_m,
-        "camera_width_px": cfg.camera.width_px,
-        "camera_height_px": cfg.camera.height_px,
+        "mlp_width_px": cfg.camera.mlp_width_px,
+        "mlp_height_px": cfg.camera.mlp_height_px,
         "n_classes": cfg.estimator.n_classes,
         "class_order": cfg.estimator.class_order,
         "image_size": cfg.estimator.image_size_px,

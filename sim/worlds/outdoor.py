@@ -8,6 +8,7 @@ houses with lit and dark windows, trees and street lamps under dim bluish moonli
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -26,6 +27,7 @@ TEXTURE_PX = 2048
 LIGHT = Lighting(direction=(-0.3, 0.5, 1.0), colour=(0.55, 0.6, 0.9), ambient=0.3, diffuse=0.3, specular=0.02)
 
 
+@lru_cache(maxsize=2)  # worlds rebuilt in one process reuse the painting
 def ground_texture(route: OvalRoute, extent_m: float, px: int = TEXTURE_PX) -> np.ndarray:
     rng = np.random.default_rng(12)
     X, Y = tx.ground_grid(extent_m, px)
@@ -51,8 +53,6 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
     route = OvalRoute(sc.route_straight_m, sc.route_radius_m)
     extent = sc.route_straight_m / 2 + sc.route_radius_m + 16.0
     fp = Footprints()
-    b.ground(extent, ground_texture(route, extent))
-    b.sky(0.95 * extent, 14.0, tx.sky(day=False, seed=4))
     rng = np.random.default_rng(6)
 
     # Houses on lots outside the street, facing it, with gable roofs.
@@ -109,4 +109,5 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
     b.spheres(crowns, (0.05, 0.16, 0.07, 1.0))
     b.cylinders(poles, (0.25, 0.25, 0.27, 1.0))
     b.spheres(lamps, (1.0, 0.9, 0.6, 1.0))
-    return WorldSpec("outdoor", route, LIGHT, extent, FENCE_LAT_M - 0.3, fp)
+    return WorldSpec("outdoor", route, LIGHT, ground_texture(route, extent), tx.sky(day=False, seed=4), extent,
+                     drive_lateral_m=FENCE_LAT_M - 0.3, footprints=fp)

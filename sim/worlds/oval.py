@@ -8,6 +8,7 @@ wall of advertising boards, a grandstand, a pit building and trees on grass, blu
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -25,6 +26,7 @@ TEXTURE_PX = 2048
 LIGHT = Lighting(direction=(0.4, 0.3, 1.0), colour=(1.0, 1.0, 0.95), ambient=0.6, diffuse=0.5, specular=0.05)
 
 
+@lru_cache(maxsize=2)  # worlds rebuilt in one process reuse the painting
 def ground_texture(route: OvalRoute, extent_m: float, px: int = TEXTURE_PX) -> np.ndarray:
     rng = np.random.default_rng(11)
     X, Y = tx.ground_grid(extent_m, px)
@@ -33,7 +35,8 @@ def ground_texture(route: OvalRoute, extent_m: float, px: int = TEXTURE_PX) -> n
     grass = tx.noise((px, px), rng, 2.0, 0.12) + 0.06 * (np.floor((X + Y) / 2.0) % 2 == 0)  # mowing stripes
     tx.paint(img, np.ones_like(lat, bool), (0.27, 0.55, 0.2), grass)
     a = np.abs(lat)
-    tx.paint(img, (lat > TRACK_HALF_M + KERB_M) & (lat < WALL_LAT_M), (0.72, 0.65, 0.5), tx.noise((px, px), rng, 0.7, 0.15))
+    gravel = (lat > TRACK_HALF_M + KERB_M) & (lat < WALL_LAT_M)
+    tx.paint(img, gravel, (0.72, 0.65, 0.5), tx.noise((px, px), rng, 0.7, 0.15))
     kerb = (a >= TRACK_HALF_M) & (a < TRACK_HALF_M + KERB_M)
     red = (np.floor(s / 0.5) % 2) == 0
     tx.paint(img, kerb & red, (0.85, 0.1, 0.1))
@@ -53,8 +56,6 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
     route = OvalRoute(sc.route_straight_m, sc.route_radius_m)
     extent = sc.route_straight_m / 2 + sc.route_radius_m + 14.0
     fp = Footprints()
-    b.ground(extent, ground_texture(route, extent))
-    b.sky(0.95 * extent, 14.0, tx.sky(day=True, seed=3))
 
     # Outer wall of advertising boards, one segment per ~1.5 m of route.
     boards: list[list] = [[], [], []]
@@ -94,4 +95,5 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
         fp.circles.append((x, y, 0.3))
     b.cylinders(trunks, (0.4, 0.26, 0.13, 1.0))
     b.spheres(crowns, (0.15, 0.45, 0.15, 1.0))
-    return WorldSpec("oval", route, LIGHT, extent, WALL_LAT_M - 0.3, fp)
+    return WorldSpec("oval", route, LIGHT, ground_texture(route, extent), tx.sky(day=True, seed=3), extent,
+                     drive_lateral_m=WALL_LAT_M - 0.3, footprints=fp)

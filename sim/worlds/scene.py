@@ -47,7 +47,9 @@ class WorldSpec:
     name: str
     route: OvalRoute
     light: Lighting
-    extent_m: float  # the ground is the square [-extent, extent]^2
+    ground: np.ndarray  # (N, N, 3) uint8 ground texture (unlit) over [-extent, extent]^2, see textures
+    sky: np.ndarray  # (H, W, 3) uint8 panorama, see sim.camera
+    extent_m: float  # half-size of the ground texture's square [m]
     drive_lateral_m: float  # robots drive within this lateral distance of the route
     footprints: Footprints
 
@@ -80,8 +82,9 @@ class Builder:
         return body
 
     def ground(self, extent_m: float, rgb: np.ndarray, cells: int = 16) -> int:
-        """Textured square [-E, E]^2 at z = 0, split into cells x cells quads (the tiny renderer
-        does not clip triangles at the near plane, so they must stay small)."""
+        """Textured square [-E, E]^2 at z = 0 as geometry, split into cells x cells quads (the tiny
+        renderer does not clip triangles at the near plane, so they must stay small). Robot
+        cameras do not need it (they ray-cast the ground, sim.camera); top views do."""
         verts, uvs, idx = [], [], []
         for j in range(cells + 1):
             for i in range(cells + 1):
@@ -92,21 +95,6 @@ class Builder:
                 a = j * (cells + 1) + i
                 idx += [a, a + 1, a + cells + 2, a, a + cells + 2, a + cells + 1]
         return self.mesh(verts, idx, uvs, [[0.0, 0.0, 1.0]] * len(verts), self.texture(rgb))
-
-    def sky(self, radius_m: float, height_m: float, rgb: np.ndarray, segments: int = 32) -> int:
-        """Inward-facing textured cylinder around the world (row 0 of rgb at the top)."""
-        verts, uvs, normals, idx = [], [], [], []
-        for k in range(segments + 1):
-            a = 2 * math.pi * k / segments
-            c, s = math.cos(a), math.sin(a)
-            for z, v in ((0.0, 0.0), (height_m, 1.0)):
-                verts.append([radius_m * c, radius_m * s, z])
-                uvs.append([k / segments, v])
-                normals.append([-c, -s, 0.0])
-        for k in range(segments):
-            a = 2 * k
-            idx += [a, a + 1, a + 3, a, a + 3, a + 2]
-        return self.mesh(verts, idx, uvs, normals, self.texture(rgb))
 
     def boxes(self, items: list[tuple[tuple, tuple, float]], rgba: tuple, texture: int | None = None) -> int:
         """One body made of boxes: items are (centre xyz, half extents, yaw)."""

@@ -16,8 +16,8 @@ from sim.scenario import OvalRoute
 
 
 def ground_grid(extent_m: float, px: int) -> tuple[np.ndarray, np.ndarray]:
-    """World coordinates (X, Y) [m] of the texel centres of a px x px ground texture."""
-    c = -extent_m + 2.0 * extent_m * (np.arange(px) + 0.5) / px
+    """World coordinates (X, Y) [m] (float32) of the texel centres of a px x px ground texture."""
+    c = (-extent_m + 2.0 * extent_m * (np.arange(px) + 0.5) / px).astype(np.float32)
     return np.meshgrid(c, -c)
 
 
@@ -25,16 +25,16 @@ def oval_coords(route: OvalRoute, X: np.ndarray, Y: np.ndarray) -> tuple[np.ndar
     """Lateral offset from the route (positive = outside the oval) [m] and route arc length [m]."""
     S, R = route.straight_m, route.radius_m
     px, py = X - route.cx, Y - route.cy
-    right, left = px > S / 2, px < -S / 2
-    mid = ~(right | left)
-    lat = np.where(mid, np.abs(py) - R, 0.0)
-    lat = np.where(right, np.hypot(px - S / 2, py) - R, lat)
-    lat = np.where(left, np.hypot(px + S / 2, py) - R, lat)
-    a_r = np.arctan2(py, px - S / 2)
-    a_l = np.mod(np.arctan2(py, px + S / 2), 2 * math.pi)
+    lat = np.abs(py) - R
     s = np.where(py < 0, px + S / 2, S + math.pi * R + (S / 2 - px))
-    s = np.where(right, S + (a_r + math.pi / 2) * R, s)
-    s = np.where(left, 2 * S + math.pi * R + (a_l - math.pi / 2) * R, s)
+    for side in (1.0, -1.0):  # right (+x) and left (-x) half-circles
+        m = px * side > S / 2
+        qx, qy = px[m] - side * S / 2, py[m]
+        lat[m] = np.hypot(qx, qy) - R
+        if side > 0:
+            s[m] = S + (np.arctan2(qy, qx) + math.pi / 2) * R
+        else:
+            s[m] = 2 * S + math.pi * R + (np.mod(np.arctan2(qy, qx), 2 * math.pi) - math.pi / 2) * R
     return lat, s
 
 
@@ -60,8 +60,9 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)
 
 
-def sky(day: bool, seed: int, width: int = 512, height: int = 128) -> np.ndarray:
-    """Sky band texture for the inside of the sky cylinder; row 0 = top of the band."""
+def sky(day: bool, seed: int, width: int = 1024, height: int = 180) -> np.ndarray:
+    """Sky panorama (see sim.camera: azimuth 0-2 pi across, 45 degrees elevation down to the
+    horizon); the bottom rows hold distant hills (day) or roof lines (night)."""
     rng = np.random.default_rng(seed)
     t = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]  # 0 top, 1 horizon
     if day:
@@ -70,13 +71,13 @@ def sky(day: bool, seed: int, width: int = 512, height: int = 128) -> np.ndarray
         clouds = noise((height, width), rng, 6.0, 1.0)
         m = (clouds > 0.35) & (t[:, :, 0] < 0.8)
         img[m] = 0.5 * img[m] + 0.5
-        hills = (0.86 + 0.08 * np.sin(np.linspace(0, 12 * math.pi, width)) + noise((1, width), rng, 8, 0.04)[0])
+        hills = 0.88 + 0.04 * np.sin(np.linspace(0, 12 * math.pi, width)) + noise((1, width), rng, 8, 0.02)[0]
     else:
         top, horizon = np.array([0.01, 0.01, 0.04]), np.array([0.06, 0.07, 0.14])
         img = (1 - t) * top + t * horizon + np.zeros((1, width, 3))
         stars = rng.random((height, width)) > 0.995
         img[stars & (t[:, :, 0] < 0.7)] = 0.7
-        hills = 0.8 + 0.1 * (rng.random(width // 16).repeat(16) > 0.5)  # roof-line silhouettes
+        hills = 0.9 + 0.05 * (rng.random(width // 16).repeat(16) > 0.5)  # distant roof lines
     rows = np.arange(height)[:, None] / height
     img[rows > hills[None, :]] = (0.2, 0.4, 0.2) if day else (0.02, 0.02, 0.03)
     return to_uint8(img.astype(np.float32))

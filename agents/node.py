@@ -1,0 +1,288 @@
+"""The robot process: one robot of the chain on the bus.
+
+Leader (robot 0, no --leader): each odometry message -> route-following command (LeaderCore).
+Follower (robot i, leader j): each camera frame -> FollowerCore (estimate, alpha from headings,
+formation controller, CBF filter or baseline) -> command. Both publish the command on their
+cmd_vel key and their state (v, omega, IMU theta, stamp, seq) for their own follower.
+
+The leader's state reaches a follower through a LinkImpairment in the run's clock: a State
+stamped s enters the link at s and is usable once due at the frame's stamp (in lockstep, due
+strictly before the current tick, so what a step sees does not depend on thread timing). The
+core propagates theta_{i-1} over the state's age and stops the robot once it is stale.
+
+Only the newest frame is processed; one that is replaced before it was processed is counted as
+skipped. Ground truth is read only by the explicit oracle estimator (--estimator oracle).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import OrderedDict
+
+import numpy as np
+
+from agents.core import FollowerCore, LeaderCore, LeaderState, Odometry, StepOutput
+from common.bus import Bus
+from common.config import FovguardConfig
+from common.geometry import PairState, Pose, pair_state
+from common.link import LinkImpairment
+from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
+from deploy.recording import Recorder
+from sim.scenario import OvalRoute
+from sim.unicycle import clip_command
+
+STATS_PERIOD_S = 0.5
+SIM_LOST_S = 10.0  # no clock from the simulator for this long after it was seen: the run is over
+NAN4 = (math.nan,) * 4
+
+
+def make_estimator(kind: str, cfg: FovguardConfig, model_path: str | None, seed: int):
+    """'learned' (MLP + double box, needs model_path) or the explicit truth-fed 'oracle'."""
+    if kind == "oracle":
+        from agents.perception.oracle import OracleEstimator
+
+        est = cfg.estimator
+        return OracleEstimator(cfg, est.noise_L_std_m, est.noise_phi_std_rad, seed=seed)
+    if kind == "learned":
+        from agents.perception.estimator import LearnedEstimator
+
+        if not model_path:
+            raise ValueError("--estimator learned needs --model PATH")
+        return LearnedEstimator(model_path, cfg)
+    raise ValueError(f"unknown estimator {kind!r}: expected 'learned' or 'oracle'")
+
+
+class AgentNode:
+    """State and loop of one robot process; `run(stop)` returns when the sim says 'done'."""
+
+    def __init__(self, cfg: FovguardConfig, robot: int, leader: int | None, bus: Bus, route: OvalRoute,
+                 controller: str = "cbf", estimator: str = "oracle", model_path: str | None = None,
+                 recorder: Recorder | None = None) -> None:
+        if leader is not None and (leader == robot or leader < 0):
+            raise ValueError(f"robot {robot} cannot follow robot {leader}")
+        self.cfg, self.i, self.leader, self.bus = cfg, robot, leader, bus
+        self.keys = bus.keys
+        self.rec = recorder or Recorder(cfg.bus.run, None)
+        self.lockstep = cfg.runtime.clock == "lockstep"
+        self.estimator_kind = estimator
+        self._cv = threading.Condition()
+        self._odom: Odom | None = None
+        self._odom_new = False
+        self._frame: tuple[Camera, float] | None = None  # newest unprocessed frame, wall time received
+        self._truth: OrderedDict[float, Truth] = OrderedDict()
+        self._done = False
+        self._sim_seen: float | None = None  # monotonic time of the last clock message
+        self.count = {"frames": 0, "processed": 0, "skipped": 0, "odom": 0, "steps": 0, "late_truth": 0,
+                      "foreign": 0, "stale_states": 0}
+        self._compute_ms: list[float] = []
+        self.seq = 0
+        self.latest_leader: LeaderState | None = None
+        bus.subscribe(self.keys.odom(robot), Odom, self._on_odom)
+        bus.subscribe(self.keys.clock(), Clock, self._on_clock)
+        if leader is None:
+            self.core = LeaderCore(cfg, route)
+        else:
+            self.estimator = make_estimator(estimator, cfg, model_path, seed=cfg.sim.seed + robot)
+            self.core = FollowerCore(cfg, controller, self.estimator)
+            self.link = LinkImpairment.from_config(cfg.link, seed=cfg.link.seed + robot)
+            self._link_lock = threading.Lock()
+            bus.subscribe(self.keys.camera(robot), Camera, self._on_camera)
+            bus.subscribe(self.keys.state(leader), State, self._on_state)
+            if estimator == "oracle":
+                bus.subscribe(self.keys.truth(), Truth, self._on_truth)
+
+    # -- bus callbacks (Zenoh threads) --
+    def _on_odom(self, m: Odom) -> None:
+        if m.robot != self.i:
+            self.count["foreign"] += 1
+            return
+        with self._cv:
+            if self._odom is None or m.stamp >= self._odom.stamp:
+                self._odom, self._odom_new = m, True
+                self.count["odom"] += 1
+                self._cv.notify_all()
+
+    def _on_camera(self, m: Camera) -> None:
+        if m.robot != self.i:
+            self.count["foreign"] += 1
+            return
+        now = time.perf_counter()
+        with self._cv:
+            self.count["frames"] += 1
+            if self._frame is not None:
+                self.count["skipped"] += 1
+            self._frame = (m, now)
+            self._cv.notify_all()
+
+    def _on_state(self, m: State) -> None:
+        if m.robot != self.leader:
+            self.count["foreign"] += 1
+            return
+        with self._link_lock:
+            self.link.send(m, m.stamp)  # enters the link when it was valid: the run's clock
+
+    def _on_truth(self, m: Truth) -> None:
+        with self._cv:
+            self._truth[m.stamp] = m
+            while len(self._truth) > 64:
+                self._truth.popitem(last=False)
+            self._cv.notify_all()
+
+    def _on_clock(self, m: Clock) -> None:
+        with self._cv:
+            self._sim_seen = time.monotonic()
+            if m.state == "done":
+                self._done = True
+                self._cv.notify_all()
+
+    # -- publishing --
+    def _publish(self, stamp: float, u: np.ndarray, theta: float) -> None:
+        v, w = float(u[0]), float(u[1])
+        self.seq += 1
+        self.bus.publish(self.keys.state(self.i), State(self.i, self.seq, stamp, v, w, theta))
+        self.bus.publish(self.keys.cmd_vel(self.i), CmdVel(self.i, self.seq, stamp, v, w))
+
+    def stats(self) -> dict:
+        c = dict(self.count)
+        c["rejected_payloads"] = self.bus.rejected_total()
+        c["handler_errors"] = self.bus.handler_errors
+        if self.leader is not None:
+            with self._link_lock:
+                link = self.link.counters()
+            c.update({f"link_{k}": v for k, v in link.items()})
+        if self._compute_ms:
+            c["compute_p50_ms"] = float(np.percentile(self._compute_ms, 50))
+            c["compute_p99_ms"] = float(np.percentile(self._compute_ms, 99))
+        return c
+
+    def publish_stats(self, stamp: float) -> None:
+        self.bus.publish(self.keys.stats(f"robot/{self.i}"), Stats(f"robot/{self.i}", stamp, self.stats()))
+
+    # -- steps --
+    def _leader_step(self, m: Odom) -> None:
+        odom = Odometry(m.x, m.y, m.theta, m.v, m.omega, m.stamp)
+        u = clip_command(self.core.step(m.stamp, odom), self.cfg.actuator)
+        self._publish(m.stamp, u, m.theta)
+        self.count["steps"] += 1
+
+    def _leader_state(self, t: float) -> LeaderState | None:
+        with self._link_lock:
+            due = self.link.deliver(t - 0.5 * self.cfg.sim.dt_s if self.lockstep else t)
+        for m in due:
+            if self.latest_leader is None or m.seq > self.latest_leader.seq:
+                self.latest_leader = LeaderState(m.v, m.omega, m.theta, m.stamp, m.seq)
+            else:
+                self.count["stale_states"] += 1
+        return self.latest_leader
+
+    def _oracle_truth(self, t: float) -> bool:
+        """Give the oracle the truth of the frame's tick (waits briefly for it); False if none came."""
+        deadline = time.monotonic() + 0.2
+        with self._cv:
+            while t not in self._truth and not self._done and time.monotonic() < deadline:
+                self._cv.wait(0.01)
+            truth = self._truth.get(t)
+        if truth is None or len(truth.poses) <= self.i:
+            self.count["late_truth"] += 1
+            return False
+        lead, me = Pose(*truth.poses[self.leader]), Pose(*truth.poses[self.i])
+        self.estimator.set_truth(pair_state(lead, me, self.cfg.controller.d_m), visible=truth.visible[self.i])
+        return True
+
+    def _follower_step(self, frame: Camera, received: float, odom_msg: Odom | None) -> None:
+        t = frame.stamp
+        if odom_msg is None:  # no own heading yet: nothing safe to compute, answer with a stop
+            self.seq += 1
+            self.bus.publish(self.keys.cmd_vel(self.i), CmdVel(self.i, self.seq, t, 0.0, 0.0))
+            return
+        odom = Odometry(odom_msg.x, odom_msg.y, odom_msg.theta, odom_msg.v, odom_msg.omega, odom_msg.stamp)
+        leader = self._leader_state(t)
+        rgb, depth = frame.rgb_array(), frame.depth_array()
+        if self.estimator_kind == "oracle" and not self._oracle_truth(t):
+            self.estimator.set_truth(PairState(math.nan, math.nan, math.nan), visible=False)  # no truth: no fix
+        out = self.core.step(t, rgb, depth, odom, leader)
+        u = clip_command(out.u, self.cfg.actuator)
+        self._publish(t, u, odom.theta)
+        compute_ms = 1e3 * (time.perf_counter() - received)
+        self._compute_ms.append(compute_ms)
+        if len(self._compute_ms) > 20000:
+            del self._compute_ms[:10000]
+        self._diag(frame, out, u, compute_ms)
+        self.count["steps"] += 1
+        self.count["processed"] += 1
+
+    def _diag(self, frame: Camera, out: StepOutput, u: np.ndarray, compute_ms: float) -> None:
+        e, r, dg = out.estimate, out.result, out.diagnostics
+        est = (e.L if e else math.nan, dg.get("alpha_est", math.nan), e.phi if e else math.nan)
+        box = tuple(float(b) for b in e.box) if e is not None and e.box is not None else NAN4
+        msg = Diag(
+            robot=self.i, seq=self.seq, stamp=frame.stamp, mode=out.mode, stage=int(dg["stage"]),
+            setpoint=(float(dg["L_d"]), float(dg["alpha_d"])), est=tuple(map(float, est)),
+            in_view=bool(e is not None and e.in_view), u=(float(u[0]), float(u[1])),
+            u_nominal=tuple(float(x) for x in out.u_nominal), h=tuple(map(float, r.h)) if r else NAN4,
+            active=tuple(r.active) if r else (False,) * 4, modified=bool(r.modified) if r else False,
+            slack=float(r.slack) if r else 0.0, solve_us=float(r.solve_us) if r else 0.0, box=box,
+            leader_age_s=float(dg.get("leader_age_s", math.nan)), compute_ms=compute_ms,
+        )
+        self.bus.publish(self.keys.diag(self.i), msg)
+        self._log(frame, msg, out)
+
+    def _log(self, frame: Camera, d: Diag, out: StepOutput) -> None:
+        if not self.rec.enabled:
+            return
+        i, cam = self.i, self.cfg.camera
+        self.rec.time(d.stamp)
+        if frame.seq % self.cfg.runtime.rerun_image_every == 0:
+            phi = d.est[2]
+            label = f"phi {math.degrees(phi):+.1f} deg" if math.isfinite(phi) else "no fix"
+            self.rec.camera(i, frame.rgb_array(), d.box if math.isfinite(d.box[0]) else None, label)
+        psi, (L_d, a_d) = cam.psi_max_rad, d.setpoint
+        vals = {
+            f"robot/{i}/L/est": d.est[0], f"robot/{i}/L/setpoint": L_d, f"robot/{i}/L/bound_lo": cam.depth_min_m,
+            f"robot/{i}/alpha/est": d.est[1], f"robot/{i}/alpha/setpoint": a_d,
+            f"robot/{i}/phi/est": d.est[2], f"robot/{i}/phi/bound_lo": -psi, f"robot/{i}/phi/bound_hi": psi,
+            f"robot/{i}/filter/active": float(d.modified), f"robot/{i}/filter/slack": d.slack,
+            f"robot/{i}/cmd/v/nominal": d.u_nominal[0], f"robot/{i}/cmd/v/filtered": d.u[0],
+            f"robot/{i}/cmd/omega/nominal": d.u_nominal[1], f"robot/{i}/cmd/omega/filtered": d.u[1],
+            f"robot/{i}/leader_age_s": d.leader_age_s, f"robot/{i}/compute_ms": d.compute_ms,
+        }
+        vals.update({f"robot/{i}/h/h{j + 1}": h for j, h in enumerate(d.h)})
+        with self._link_lock:
+            vals.update({f"robot/{i}/link/{k}": float(v) for k, v in self.link.counters().items()})
+        self.rec.scalars(vals)
+
+    # -- loop --
+    def run(self, stop: threading.Event) -> dict:
+        """Process inputs until the sim's clock says 'done' (or stop is set); returns the counters."""
+        last_stats = 0.0
+        stamp = math.nan
+        while not stop.is_set():
+            with self._cv:
+                while not (self._done or stop.is_set() or self._frame is not None or (self.leader is None and self._odom_new)):
+                    if not self._cv.wait(STATS_PERIOD_S):
+                        break
+                lost = self._sim_seen is not None and time.monotonic() - self._sim_seen > SIM_LOST_S
+                if self._done or lost:
+                    break
+                frame, self._frame = self._frame, None
+                odom, new_odom = self._odom, self._odom_new
+                self._odom_new = False
+            if self.leader is None and new_odom and odom is not None:
+                self._leader_step(odom)
+                stamp = odom.stamp
+            elif frame is not None:
+                self._follower_step(frame[0], frame[1], odom)
+                stamp = frame[0].stamp
+            if time.monotonic() - last_stats > STATS_PERIOD_S:
+                self.publish_stats(stamp)
+                last_stats = time.monotonic()
+        final = self.stats()
+        for _ in range(3):
+            self.publish_stats(stamp)
+            time.sleep(0.03)
+        return final
+
+    def close(self) -> None:
+        self.rec.close()

@@ -1,0 +1,171 @@
+"""Rendered drives for judging the estimators: the leader follows the route, the follower is
+placed at a smoothly varying (L, alpha, phi) from it, every frame is rendered and estimated.
+
+Ground truth (the poses) is used only to place the robots and to score; the estimators see
+the rendered RGB-D frames. `python -m agents.perception.drive --model M --env oval --png P`
+prints the scores as JSON and draws the paper's filter figure (true, raw and filtered phi and
+L against time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from tqdm import tqdm
+
+from common.config import FovguardConfig, load_config
+from common.geometry import PairState, Pose, follower_pose_for, pair_state
+
+
+@dataclass(frozen=True)
+class DriveSpec:
+    """Pair state over time: L [m], alpha [rad], phi [rad] as sums of slow sinusoids."""
+
+    n_frames: int = 900
+    dt_s: float = 1.0 / 30.0
+    L_range_m: tuple[float, float] = (0.7, 3.9)
+    alpha_amp_rad: float = 0.6
+    phi_amp_rad: float = 0.4
+    period_s: float = 14.0
+    leader_speed_mps: float = 0.3
+    seed: int = 0
+    leave_view: tuple[int, int] | None = None  # frames [a, b) with the leader pushed out of the FOV
+
+
+def drive_states(spec: DriveSpec) -> list[PairState]:
+    """The (L, alpha, phi) of every frame."""
+    rng = np.random.default_rng(spec.seed)
+    a, b, c = rng.uniform(0, 2 * math.pi, 3)
+    t = np.arange(spec.n_frames) * spec.dt_s
+    w = 2 * math.pi / spec.period_s
+    lo, hi = spec.L_range_m
+    L = lo + (hi - lo) * 0.5 * (1 + np.sin(w * t + a))
+    alpha = spec.alpha_amp_rad * np.sin(0.7 * w * t + b)
+    phi = spec.phi_amp_rad * np.sin(1.3 * w * t + c) * np.cos(0.31 * w * t)
+    if spec.leave_view is not None:
+        i0, i1 = spec.leave_view
+        n = max(i1 - i0, 1)
+        ramp = np.sin(np.pi * np.clip((np.arange(spec.n_frames) - i0 + 10) / (n + 20), 0, 1))
+        phi = phi + 1.2 * ramp  # pushes the leader well past +psi_max (0.52 rad) mid-window
+    return [PairState(float(x), float(y), float(z)) for x, y, z in zip(L, alpha, phi)]
+
+
+def drive(world, estimate: Callable, spec: DriveSpec, cfg: FovguardConfig, progress: bool = True) -> dict:
+    """Render the drive in `world` (robots 0 and 1) and run estimate(rgb, depth) on each frame.
+
+    Returns per-frame arrays: truth (L, phi, visible: leader box present), the estimator's
+    raw and filtered values, status and in_view. Frames where the follower would stand inside
+    scenery are skipped and counted."""
+    d = cfg.controller.d_m
+    rows: dict[str, list] = {k: [] for k in ("t", "L", "phi", "visible", "L_raw", "phi_raw", "L_f", "phi_f",
+                                             "in_view", "status", "total_ms")}
+    skipped = 0
+    s0 = spec.seed * 7.3 % world.route.length_m
+    for k, state in enumerate(tqdm(drive_states(spec), desc=f"drive {world.env}", disable=not progress, leave=False)):
+        leader = world.route.pose_at(s0 + spec.leader_speed_mps * k * spec.dt_s)
+        follower = follower_pose_for(leader, state, d)
+        if world.spec.footprints.blocked(follower.x, follower.y, margin=0.3):
+            skipped += 1
+            continue
+        world.set_poses([leader, follower], stamp=k * spec.dt_s)
+        frame = world.render(1)
+        truth = pair_state(leader, follower, d)
+        est = estimate(frame.rgb, frame.depth)
+        rows["t"].append(k * spec.dt_s)
+        rows["L"].append(truth.L)
+        rows["phi"].append(truth.phi)
+        rows["visible"].append(world.leader_box(1) is not None)
+        rows["L_raw"].append(est.L_raw)
+        rows["phi_raw"].append(est.phi_raw)
+        rows["L_f"].append(est.L)
+        rows["phi_f"].append(est.phi)
+        rows["in_view"].append(est.in_view)
+        rows["status"].append(est.status)
+        rows["total_ms"].append(est.timings_ms.get("total", math.nan))
+    out = {k: np.asarray(v) for k, v in rows.items()}
+    out["skipped"] = skipped
+    return out
+
+
+def drive_scores(r: dict, cfg: FovguardConfig, L_range: tuple[float, float] = (0.6, 4.0)) -> dict:
+    """MAE of raw and filtered L [m] and phi [deg] over frames the estimator measured, with the
+    leader truly visible, inside the FOV and with true L in L_range; plus the loss counts."""
+    psi = cfg.camera.psi_max_rad
+    inside = r["visible"] & (np.abs(r["phi"]) <= psi) & (r["L"] >= L_range[0]) & (r["L"] <= L_range[1])
+    m = inside & r["in_view"]
+    statuses, counts = np.unique(r["status"], return_counts=True)
+    return {
+        "frames": int(len(r["t"])),
+        "scored": int(m.sum()),
+        "truly_in_view": int(inside.sum()),
+        "measured_fraction": float(m.sum() / max(inside.sum(), 1)),
+        "L_mae_raw_m": float(np.mean(np.abs(r["L_raw"][m] - r["L"][m]))),
+        "L_mae_filtered_m": float(np.mean(np.abs(r["L_f"][m] - r["L"][m]))),
+        "phi_mae_raw_deg": float(np.degrees(np.mean(np.abs(r["phi_raw"][m] - r["phi"][m])))),
+        "phi_mae_filtered_deg": float(np.degrees(np.mean(np.abs(r["phi_f"][m] - r["phi"][m])))),
+        "numbers_while_out_of_view": int(np.sum(~r["visible"] & np.isfinite(r["L_raw"]))),
+        "status_counts": {str(s): int(c) for s, c in zip(statuses, counts)},
+        "skipped": int(r["skipped"]),
+        "total_ms_median": float(np.nanmedian(r["total_ms"])),
+    }
+
+
+def plot_drive(r: dict, cfg: FovguardConfig, title: str, path: str) -> None:
+    """The filter figure: true, raw and filtered phi [deg] and L [m] against time [s]."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    psi = math.degrees(cfg.camera.psi_max_rad)
+    ax[0].plot(r["t"], np.degrees(r["phi"]), "k-", lw=1.5, label="true")
+    ax[0].plot(r["t"], np.degrees(r["phi_raw"]), ".", ms=2.5, color="tab:orange", label="raw (MLP class centre)")
+    ax[0].plot(r["t"], np.degrees(r["phi_f"]), "-", lw=1.0, color="tab:blue", label=f"filtered (K_f = {cfg.estimator.k_f})")
+    for s in (-psi, psi):
+        ax[0].axhline(s, color="r", ls="--", lw=0.8)
+    ax[0].set_ylabel("phi [deg]")
+    ax[0].legend(loc="upper right", fontsize=8)
+    ax[1].plot(r["t"], r["L"], "k-", lw=1.5, label="true")
+    ax[1].plot(r["t"], r["L_raw"], ".", ms=2.5, color="tab:orange", label="raw (double box)")
+    ax[1].plot(r["t"], r["L_f"], "-", lw=1.0, color="tab:blue", label="filtered")
+    ax[1].set_ylabel("L [m]")
+    ax[1].set_xlabel("t [s]")
+    ax[1].legend(loc="upper right", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agents.perception.estimator import LearnedEstimator
+    from sim.world import World
+
+    ap = argparse.ArgumentParser(description="score the learned estimator on a rendered drive")
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--env", default="oval", choices=("oval", "outdoor"))
+    ap.add_argument("--frames", type=int, default=900)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--png", default=None)
+    ap.add_argument("--config", default=None)
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config)
+    est = LearnedEstimator(args.model, cfg)
+    with World(args.env, cfg, 2, seed=args.seed) as world:
+        r = drive(world, est.estimate, DriveSpec(n_frames=args.frames, seed=args.seed), cfg)
+    s = drive_scores(r, cfg)
+    print(json.dumps({"env": args.env, **s}))
+    if args.png:
+        plot_drive(r, cfg, f"{args.env} world: filtered vs raw estimates "
+                   f"(phi MAE raw {s['phi_mae_raw_deg']:.2f} deg, filtered {s['phi_mae_filtered_deg']:.2f} deg)", args.png)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

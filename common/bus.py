@@ -1,0 +1,229 @@
+"""Zenoh transport of the distributed runtime: sessions from config, the key table, typed pub/sub.
+
+Roles: the simulator is the `hub` (it listens on BusConfig.hub unless explicit endpoints are
+given); every other process is a `node` (it connects to the hub, and in peer mode listens on a
+free loopback port that gossip advertises, so robots exchange state directly). Client mode
+sends everything through a Zenoh router named by `connect`. Multicast scouting stays off
+unless configured, so concurrent runs on one host only meet through explicit endpoints.
+
+A subscription names its message class: payloads that fail to decode or validate are dropped
+and counted in `Bus.rejected` (per key expression), never raised; an exception in a handler
+is caught, counted in `Bus.handler_errors` and reported once on stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections import Counter
+from typing import Callable, Literal
+
+import zenoh
+
+from common.config import BusConfig, ConfigError
+from common.messages import DecodeError, Message
+
+PREFIX = "fovguard"
+
+
+class Keys:
+    """The one table of key expressions of a run: fovguard/<run>/..."""
+
+    def __init__(self, run: str) -> None:
+        self.run = run
+        self.root = f"{PREFIX}/{run}"
+
+    def robot(self, i: int, topic: str) -> str:
+        return f"{self.root}/robot/{i}/{topic}"
+
+    def camera(self, i: int) -> str:
+        """Camera frames of robot i (sim -> robot i)."""
+        return self.robot(i, "camera")
+
+    def odom(self, i: int) -> str:
+        """Odometry / IMU heading of robot i (sim -> robot i)."""
+        return self.robot(i, "odom")
+
+    def cmd_vel(self, i: int) -> str:
+        """Commands of robot i (robot i -> sim)."""
+        return self.robot(i, "cmd_vel")
+
+    def state(self, i: int) -> str:
+        """Robot i's state for its follower i+1 (the impaired leader-to-follower link)."""
+        return self.robot(i, "state")
+
+    def diag(self, i: int) -> str:
+        """Follower i's per-step diagnostics (for metrics and the recording)."""
+        return self.robot(i, "diag")
+
+    def truth(self) -> str:
+        """Ground truth of every simulator tick: logging, metrics and the explicit oracle only."""
+        return f"{self.root}/truth"
+
+    def clock(self) -> str:
+        return f"{self.root}/clock"
+
+    def stats(self, source: str) -> str:
+        """Counters of one process: source 'sim' or 'robot/<i>'."""
+        return f"{self.root}/stats/{source}"
+
+    def all_stats(self) -> str:
+        return f"{self.root}/stats/**"
+
+    def alive(self, name: str) -> str:
+        """Liveliness token of one process ('sim', 'robot/<i>')."""
+        return f"{self.root}/alive/{name}"
+
+    def all_alive(self) -> str:
+        return f"{self.root}/alive/**"
+
+
+def session_config(cfg: BusConfig, role: Literal["hub", "node"]) -> zenoh.Config:
+    """zenoh.Config for a process of the given role (see the module docstring)."""
+    listen = list(cfg.listen)
+    connect = list(cfg.connect)
+    if cfg.mode == "client":
+        if not connect:
+            connect = [cfg.hub]
+        listen = []
+    elif role == "hub":
+        listen = listen or [cfg.hub]
+    else:
+        connect = connect or ([cfg.hub] if not listen else [])
+        listen = listen or ["tcp/127.0.0.1:0"]
+    z = zenoh.Config()
+    try:
+        z.insert_json5("mode", json.dumps(cfg.mode))
+        z.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+        z.insert_json5("listen/endpoints", json.dumps(listen))
+        z.insert_json5("connect/endpoints", json.dumps(connect))
+        z.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
+    except zenoh.ZError as err:
+        raise ConfigError(f"bus: bad endpoint in listen={listen} connect={connect}: {err}") from None
+    return z
+
+
+def open_session(cfg: BusConfig, role: Literal["hub", "node"], timeout_s: float = 30.0) -> zenoh.Session:
+    """Open a session; a client retries until its router answers or timeout_s passes."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(session_config(cfg, role))
+        except zenoh.ZError as err:
+            if cfg.mode != "client" or time.monotonic() > deadline:
+                raise ConfigError(f"bus: cannot open a {cfg.mode} session ({str(err).splitlines()[0][:160]})") from None
+            time.sleep(0.5)
+
+
+class Bus:
+    """One process's Zenoh session with typed publish/subscribe and payload counters."""
+
+    def __init__(self, cfg: BusConfig, role: Literal["hub", "node"], name: str, timeout_s: float = 30.0) -> None:
+        self.cfg = cfg
+        self.keys = Keys(cfg.run)
+        self.name = name
+        self.session = open_session(cfg, role, timeout_s)
+        self.rejected: Counter[str] = Counter()
+        self.received: Counter[str] = Counter()
+        self.handler_errors = 0
+        self._lock = threading.Lock()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list = []
+        self._token = None
+        self._closed = False
+
+    def announce(self) -> None:
+        """Declare this process alive (liveliness token alive/<name>); call it once subscribed."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def publisher(self, key: str) -> zenoh.Publisher:
+        pub = self._publishers.get(key)
+        if pub is None:
+            # Block rather than drop under congestion: the only losses on a link are the
+            # configured impairment's, and a lockstep tick never loses its frame.
+            pub = self.session.declare_publisher(key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._publishers[key] = pub
+        return pub
+
+    def publish(self, key: str, msg: Message) -> None:
+        self.publisher(key).put(msg.encode())
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        """Publish bytes as they are (tests and benchmarks: garbage, raw latency)."""
+        self.publisher(key).put(payload)
+
+    def subscribe(self, key: str, cls: type[Message], handler: Callable[[Message], None]) -> None:
+        """Call handler(msg) on Zenoh's thread for every valid `cls` payload on key (may be a wildcard)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = cls.decode(sample.payload.to_bytes())
+            except DecodeError:
+                with self._lock:
+                    self.rejected[key] += 1
+                return
+            with self._lock:
+                self.received[key] += 1
+            try:
+                handler(msg)
+            except Exception as err:  # a handler bug must not kill Zenoh's thread silently
+                with self._lock:
+                    self.handler_errors += 1
+                    first = self.handler_errors == 1
+                if first:
+                    print(f"fovguard {self.name}: handler error on {key}: {type(err).__name__}: {err}", file=sys.stderr)
+
+        self._subscribers.append(self.session.declare_subscriber(key, on_sample))
+
+    def subscribe_raw(self, key: str, handler: Callable[[bytes, str], None]) -> None:
+        """handler(payload, key) for every sample on key, undecoded (recorders, benchmarks)."""
+        self._subscribers.append(
+            self.session.declare_subscriber(key, lambda s: handler(s.payload.to_bytes(), str(s.key_expr)))
+        )
+
+    def alive(self) -> set[str]:
+        """Names of the processes of this run whose liveliness tokens are visible now."""
+        names = set()
+        prefix = self.keys.alive("")
+        for reply in self.session.liveliness().get(self.keys.all_alive(), timeout=1.0):
+            if reply.ok is not None:
+                names.add(str(reply.ok.key_expr)[len(prefix):])
+        return names
+
+    def wait_for(self, names: set[str], timeout_s: float, stop: threading.Event | None = None) -> set[str]:
+        """Wait until every name is alive; returns the ones still missing (empty = all there)."""
+        deadline = time.monotonic() + timeout_s
+        missing = set(names)
+        while missing and time.monotonic() < deadline and not (stop and stop.is_set()):
+            missing = names - self.alive()
+            if missing:
+                time.sleep(0.1)
+        return missing
+
+    def rejected_total(self) -> int:
+        with self._lock:
+            return sum(self.rejected.values())
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+            for sub in self._subscribers:
+                sub.undeclare()
+            for pub in self._publishers.values():
+                pub.undeclare()
+        except zenoh.ZError:
+            pass
+        self.session.close()

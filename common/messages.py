@@ -1,0 +1,358 @@
+"""Wire messages of the distributed runtime: msgpack maps with a schema version, validated on decode.
+
+Every payload is a 4-byte little-endian length, a msgpack map {"_v": SCHEMA_VERSION, "_k":
+<kind>, <field>: <value>, ...} of that length, then the message's large byte fields (Camera
+images) back to back, their sizes listed in the map under "_b" so that they are decoded as
+zero-copy views instead of being copied out of msgpack. A
+payload of another version, another kind, with a missing, extra or ill-typed field, a
+non-finite number where a finite one is needed, or an image whose byte count does not match
+its shape fails `decode` with DecodeError (the bus drops and counts it; nothing raises into a
+node). Units: metres, radians, seconds, m/s, rad/s; poses and headings in the world frame
+(REP 103), commands in the body frame. Stamps are the run clock: simulation time [s].
+
+Camera depth travels as little-endian uint16 millimetres, 0 = no return (1 mm resolution,
+up to 65.535 m; the camera's 0.6-8 m range fits), and is decoded to float32 metres with NaN
+for no return, the World's convention.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, fields
+from typing import Any, Callable, ClassVar, TypeVar
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_PIXELS = 1920 * 1080
+_HEAD = struct.Struct("<I")  # byte length of the msgpack header that follows
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message of the expected kind (one-line reason)."""
+
+
+def _num(x: Any, finite: bool = True) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise DecodeError(f"expected a number, got {type(x).__name__}")
+    x = float(x)
+    if finite and not math.isfinite(x):
+        raise DecodeError("non-finite number")
+    return x
+
+
+def _count(x: Any) -> int:
+    if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < 2**63:
+        raise DecodeError(f"expected a non-negative integer, got {x!r:.40}")
+    return x
+
+
+def _flag(x: Any) -> bool:
+    if not isinstance(x, bool):
+        raise DecodeError(f"expected a boolean, got {type(x).__name__}")
+    return x
+
+
+def _text(x: Any) -> str:
+    if not isinstance(x, str) or len(x) > 256:
+        raise DecodeError("expected a short string")
+    return x
+
+
+def _blob(x: Any) -> bytes | memoryview:
+    if not isinstance(x, (bytes, memoryview)):
+        raise DecodeError(f"expected bytes, got {type(x).__name__}")
+    return x
+
+
+def _vec(n: int, item: Callable[[Any], Any]) -> Callable[[Any], tuple]:
+    def check(x: Any) -> tuple:
+        if not isinstance(x, (list, tuple)) or len(x) != n:
+            raise DecodeError(f"expected a list of {n}")
+        return tuple(item(v) for v in x)
+
+    return check
+
+
+def _nan_ok(x: Any) -> float:
+    return _num(x, finite=False)
+
+
+def _poses(x: Any) -> tuple:
+    if not isinstance(x, (list, tuple)) or not 1 <= len(x) <= 64:
+        raise DecodeError("expected 1..64 poses")
+    return tuple(_vec(3, _num)(p) for p in x)
+
+
+def _flags(x: Any) -> tuple:
+    if not isinstance(x, (list, tuple)) or len(x) > 64:
+        raise DecodeError("expected up to 64 booleans")
+    return tuple(_flag(v) for v in x)
+
+
+def _counters(x: Any) -> dict:
+    if not isinstance(x, dict) or len(x) > 64:
+        raise DecodeError("expected a map of at most 64 counters")
+    return {_text(k): v if isinstance(v, int) and not isinstance(v, bool) else _num(v) for k, v in x.items()}
+
+
+def _one_of(*options: str) -> Callable[[Any], str]:
+    def check(x: Any) -> str:
+        if x not in options:
+            raise DecodeError(f"expected one of {options}, got {x!r:.40}")
+        return x
+
+    return check
+
+
+M = TypeVar("M", bound="Message")
+
+
+class Message:
+    """Base of every wire message: KIND names it on the wire, SCHEMA validates each field."""
+
+    KIND: ClassVar[str]
+    SCHEMA: ClassVar[dict[str, Callable[[Any], Any]]]
+    BLOBS: ClassVar[tuple[str, ...]] = ()  # large byte fields carried after the msgpack header
+
+    def validate(self) -> None:
+        """Extra checks across fields (sizes); raise DecodeError."""
+
+    def encode(self) -> bytes:
+        body: dict = {"_v": SCHEMA_VERSION, "_k": self.KIND}
+        blobs = []
+        for f in fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if f.name in self.BLOBS:
+                blobs.append(v)
+                continue
+            body[f.name] = list(v) if isinstance(v, tuple) else v
+        if blobs:
+            body["_b"] = [len(b) for b in blobs]
+        head = msgpack.packb(body, use_bin_type=True)
+        return b"".join([_HEAD.pack(len(head)), head, *blobs])
+
+    @classmethod
+    def decode(cls: type[M], data: bytes) -> M:
+        """The message in `data`; DecodeError (never anything else) when it is not one.
+
+        Blob fields are zero-copy read-only memoryviews into `data`."""
+        if len(data) < _HEAD.size:
+            raise DecodeError("shorter than the frame header")
+        (n_head,) = _HEAD.unpack_from(data)
+        if n_head > len(data) - _HEAD.size:
+            raise DecodeError("truncated header")
+        view = memoryview(data)
+        try:
+            body = msgpack.unpackb(view[_HEAD.size:_HEAD.size + n_head], raw=False, strict_map_key=True)
+        except Exception as err:  # msgpack raises several types for garbage and truncation
+            raise DecodeError(f"not msgpack ({type(err).__name__})") from None
+        if not isinstance(body, dict):
+            raise DecodeError("not a map")
+        if body.get("_v") != SCHEMA_VERSION:
+            raise DecodeError(f"schema version {body.get('_v')!r:.20}, expected {SCHEMA_VERSION}")
+        if body.get("_k") != cls.KIND:
+            raise DecodeError(f"kind {body.get('_k')!r:.20}, expected {cls.KIND!r}")
+        sizes = body.pop("_b", [])
+        if not (isinstance(sizes, list) and len(sizes) == len(cls.BLOBS)
+                and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in sizes)):
+            raise DecodeError(f"{cls.KIND}: blob table does not match its {len(cls.BLOBS)} blob field(s)")
+        if _HEAD.size + n_head + sum(sizes) != len(data):
+            raise DecodeError(f"{cls.KIND}: {len(data)} bytes, the header announces {_HEAD.size + n_head + sum(sizes)}")
+        off = _HEAD.size + n_head
+        for name, n in zip(cls.BLOBS, sizes):
+            body[name] = view[off:off + n].toreadonly()
+            off += n
+        names = set(cls.SCHEMA)
+        keys = set(body) - {"_v", "_k"}
+        if keys != names:
+            missing, extra = sorted(names - keys), sorted(str(k) for k in keys - names)
+            raise DecodeError(f"{cls.KIND}: missing {missing} extra {extra}")
+        try:
+            values = {name: check(body[name]) for name, check in cls.SCHEMA.items()}
+        except DecodeError as err:
+            raise DecodeError(f"{cls.KIND}: {err}") from None
+        msg = cls(**values)  # type: ignore[call-arg]
+        msg.validate()
+        return msg
+
+
+@dataclass(frozen=True, repr=False)
+class Camera(Message):
+    """One RGB-D frame of robot `robot`'s body-fixed camera, stamped with simulation time [s]."""
+
+    KIND: ClassVar[str] = "camera"
+    BLOBS: ClassVar[tuple[str, ...]] = ("rgb", "depth_mm")
+    SCHEMA: ClassVar[dict] = {
+        "robot": _count, "seq": _count, "stamp": _num, "width": _count, "height": _count,
+        "rgb": _blob, "depth_mm": _blob,
+    }
+    robot: int
+    seq: int
+    stamp: float
+    width: int
+    height: int
+    rgb: bytes | memoryview  # H*W*3 uint8, row-major, row 0 at the top
+    depth_mm: bytes | memoryview  # H*W little-endian uint16 millimetres, 0 = no return
+
+    def __repr__(self) -> str:
+        return f"Camera(robot={self.robot}, seq={self.seq}, stamp={self.stamp}, {self.width}x{self.height})"
+
+    def validate(self) -> None:
+        n = self.width * self.height
+        if not 0 < n <= MAX_PIXELS:
+            raise DecodeError(f"camera: bad image size {self.width}x{self.height}")
+        if len(self.rgb) != 3 * n or len(self.depth_mm) != 2 * n:
+            raise DecodeError(f"camera: {len(self.rgb)} rgb / {len(self.depth_mm)} depth bytes for {self.width}x{self.height}")
+
+    @classmethod
+    def from_arrays(cls, robot: int, seq: int, stamp: float, rgb: np.ndarray, depth_m: np.ndarray) -> "Camera":
+        """Pack an HxWx3 uint8 frame and an HxW depth image [m] (NaN = no return)."""
+        h, w = depth_m.shape
+        if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
+            raise ValueError(f"rgb {rgb.shape} {rgb.dtype} does not match depth {depth_m.shape}")
+        mm = np.nan_to_num(np.asarray(depth_m, np.float64) * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
+        mm = np.clip(np.rint(mm), 0, 65535).astype("<u2")
+        return cls(robot, seq, float(stamp), w, h, np.ascontiguousarray(rgb).tobytes(), mm.tobytes())
+
+    def rgb_array(self) -> np.ndarray:
+        """(H, W, 3) uint8, read-only view of the payload."""
+        return np.frombuffer(self.rgb, np.uint8).reshape(self.height, self.width, 3)
+
+    def depth_array(self) -> np.ndarray:
+        """(H, W) float32 depth [m], NaN where there was no return."""
+        mm = np.frombuffer(self.depth_mm, "<u2").reshape(self.height, self.width)
+        depth = mm.astype(np.float32) / 1000.0
+        depth[mm == 0] = np.nan
+        return depth
+
+
+@dataclass(frozen=True)
+class Odom(Message):
+    """Robot's own odometry and IMU heading: world-frame pose, body-frame velocity."""
+
+    KIND: ClassVar[str] = "odom"
+    SCHEMA: ClassVar[dict] = {
+        "robot": _count, "seq": _count, "stamp": _num, "x": _num, "y": _num, "theta": _num, "v": _num, "omega": _num,
+    }
+    robot: int
+    seq: int
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True)
+class CmdVel(Message):
+    """Body-frame command [m/s, rad/s]; stamp = the stamp of the frame/odometry it answers."""
+
+    KIND: ClassVar[str] = "cmd_vel"
+    SCHEMA: ClassVar[dict] = {"robot": _count, "seq": _count, "stamp": _num, "v": _num, "omega": _num}
+    robot: int
+    seq: int
+    stamp: float
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True)
+class State(Message):
+    """What a robot tells its follower: its command, IMU heading and when they were valid."""
+
+    KIND: ClassVar[str] = "state"
+    SCHEMA: ClassVar[dict] = {"robot": _count, "seq": _count, "stamp": _num, "v": _num, "omega": _num, "theta": _num}
+    robot: int
+    seq: int
+    stamp: float
+    v: float
+    omega: float
+    theta: float
+
+
+@dataclass(frozen=True)
+class Truth(Message):
+    """Ground truth of one simulator tick, for logging, metrics and the explicit oracle only.
+
+    poses[i] = (x, y, theta) of robot i (world frame); visible[i] = robot i-1 showed enough
+    pixels in robot i's latest rendered frame (visible[0] is False: robot 0 has no leader).
+    """
+
+    KIND: ClassVar[str] = "truth"
+    SCHEMA: ClassVar[dict] = {"seq": _count, "stamp": _num, "poses": _poses, "visible": _flags}
+    seq: int
+    stamp: float
+    poses: tuple
+    visible: tuple
+
+    def validate(self) -> None:
+        if len(self.visible) != len(self.poses):
+            raise DecodeError("truth: visible and poses differ in length")
+
+
+@dataclass(frozen=True)
+class Clock(Message):
+    """The simulator's clock: waiting for robots, running, or done (robots then exit)."""
+
+    KIND: ClassVar[str] = "clock"
+    SCHEMA: ClassVar[dict] = {
+        "seq": _count, "stamp": _num, "state": _one_of("waiting", "running", "done"),
+        "clock": _one_of("realtime", "lockstep"),
+    }
+    seq: int
+    stamp: float
+    state: str
+    clock: str
+
+
+@dataclass(frozen=True)
+class Diag(Message):
+    """A follower's per-step diagnostics (estimates, set points, filter), for metrics and logs.
+
+    est = (L, alpha, phi) estimates and h = h1..h4 the filter saw; NaN when there were none.
+    """
+
+    KIND: ClassVar[str] = "diag"
+    SCHEMA: ClassVar[dict] = {
+        "robot": _count, "seq": _count, "stamp": _num, "mode": _text, "stage": _count,
+        "setpoint": _vec(2, _num), "est": _vec(3, _nan_ok), "in_view": _flag,
+        "u": _vec(2, _num), "u_nominal": _vec(2, _nan_ok), "h": _vec(4, _nan_ok),
+        "active": _vec(4, _flag), "modified": _flag, "slack": _nan_ok, "solve_us": _nan_ok,
+        "box": _vec(4, _nan_ok), "leader_age_s": _nan_ok, "compute_ms": _nan_ok,
+    }
+    robot: int
+    seq: int
+    stamp: float
+    mode: str
+    stage: int
+    setpoint: tuple  # (L_d [m], alpha_d [rad])
+    est: tuple
+    in_view: bool
+    u: tuple
+    u_nominal: tuple
+    h: tuple
+    active: tuple
+    modified: bool
+    slack: float
+    solve_us: float
+    box: tuple  # tracker box (x0, y0, x1, y1) [px], NaN when none
+    leader_age_s: float
+    compute_ms: float  # frame received -> command published
+
+
+@dataclass(frozen=True)
+class Stats(Message):
+    """A process's counters (frames, skipped, rejected payloads, link counters), published ~2 Hz."""
+
+    KIND: ClassVar[str] = "stats"
+    SCHEMA: ClassVar[dict] = {"source": _text, "stamp": _nan_ok, "counters": _counters}
+    source: str  # "sim", "robot/<i>"
+    stamp: float
+    counters: dict
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (Camera, Odom, CmdVel, State, Truth, Clock, Diag, Stats)

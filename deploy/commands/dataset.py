@@ -1,0 +1,49 @@
+"""`fovguard dataset`: render a labelled 88x88 bearing dataset of one world into shards."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from common.config import load_config
+from deploy.cli import UsageError
+from sim.dataset import SPLITS, generate
+from sim.worlds import ENVS
+
+NAME = "dataset"
+HELP = "render labelled bearing images of a world (uint8 shards + meta.json)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--env", required=True, choices=ENVS, help="world to render")
+    p.add_argument("--n", type=int, required=True, help="number of images")
+    p.add_argument("--split", required=True, choices=SPLITS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--config", help="TOML config file (defaults when omitted)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--force", action="store_true", help="replace a dataset already in --out")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.n < 1:
+        raise UsageError(f"--n must be at least 1, got {args.n}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be non-negative, got {args.seed}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a directory")
+    old = sorted(out.glob("shard-*.npz")) + ([out / "meta.json"] if (out / "meta.json").exists() else [])
+    if old and not args.force:
+        raise UsageError(f"{out} already holds a dataset ({len(old)} files); pass --force to replace it")
+    cfg = load_config(args.config)
+    for f in old:
+        f.unlink()
+    meta = generate(args.env, args.n, args.split, args.seed, out, cfg, workers=args.workers)
+    size_mb = sum(f.stat().st_size for f in out.glob("shard-*.npz")) / 1e6
+    print(f"wrote {meta['n']} images ({args.env}/{args.split}, seed {args.seed}) to {out} in {meta['seconds']:.1f} s "
+          f"({meta['n'] / meta['seconds']:.0f} img/s, {size_mb:.0f} MB); counts per class: {meta['counts']}; "
+          f"not in view: {meta['not_in_view_reasons']}")
+    return 0

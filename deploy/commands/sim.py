@@ -1,0 +1,31 @@
+"""`fovguard sim`: the simulator process of a distributed run (listens for the robots)."""
+
+from __future__ import annotations
+
+import argparse
+
+from deploy.launch import add_config_arguments, config_from_args, run_sim
+
+NAME = "sim"
+HELP = "run the simulator process: publish camera frames, odometry and truth, apply cmd_vel"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robots", type=int, default=3)
+    p.add_argument("--env", choices=("oval", "outdoor"), default="oval")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the stage schedule)")
+    p.add_argument("--lockstep", action="store_true", help="each camera tick waits for every robot's command")
+    p.add_argument("--seed", type=int, default=0)
+    add_config_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.cli import UsageError
+
+    if args.robots < 1:
+        raise UsageError("--robots must be at least 1")
+    cfg = config_from_args(args, {"runtime.clock": "lockstep"} if args.lockstep else None)
+    duration = args.duration if args.duration is not None else cfg.scenario.duration_s
+    if not duration > 0:
+        raise UsageError("--duration must be positive")
+    return run_sim(cfg, args.env, args.robots, duration, args.rerun, args.seed)

@@ -1,0 +1,125 @@
+"""Wire messages: round trips, schema version and kind, garbage and truncation are DecodeError only."""
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.messages import (
+    ALL_MESSAGES, SCHEMA_VERSION, Camera, Clock, CmdVel, DecodeError, Diag, Odom, State, Stats, Truth,
+)
+
+NAN = math.nan
+
+
+def _split(data: bytes) -> tuple[dict, bytes]:
+    """(msgpack header map, blob bytes) of an encoded message."""
+    n = int.from_bytes(data[:4], "little")
+    return msgpack.unpackb(data[4:4 + n]), data[4 + n:]
+
+
+def _frame(body: dict, blobs: bytes = b"") -> bytes:
+    head = msgpack.packb(body)
+    return len(head).to_bytes(4, "little") + head + blobs
+
+
+def _examples():
+    rgb = np.arange(6 * 8 * 3, dtype=np.uint8).reshape(6, 8, 3)
+    depth = np.linspace(0.5, 9.0, 48, dtype=np.float32).reshape(6, 8)
+    depth[0, 0] = np.nan
+    return [
+        Camera.from_arrays(2, 7, 1.5, rgb, depth),
+        Odom(1, 3, 0.1, 1.0, -2.0, 0.5, 0.3, -0.1),
+        CmdVel(1, 4, 0.1, 0.3, 0.2),
+        State(0, 5, 0.2, 0.3, 0.1, -3.0),
+        Truth(9, 0.3, ((0.0, 1.0, 0.2), (1.0, 2.0, 0.3)), (False, True)),
+        Clock(1, 0.033, "running", "lockstep"),
+        Diag(2, 1, 0.1, "tracking", 1, (1.5, 1.0), (1.5, NAN, 0.1), True, (0.3, 0.1), (0.4, 0.2),
+             (1.0, 6.0, 0.5, 0.4), (False, False, True, False), True, 0.0, 12.0, (1.0, 2.0, 30.0, 40.0), 0.03, 1.2),
+        Stats("robot/1", 2.0, {"frames": 10, "skipped": 0, "rate": 29.5}),
+    ]
+
+
+@pytest.mark.parametrize("msg", _examples(), ids=lambda m: m.KIND)
+def test_round_trip(msg):
+    back = type(msg).decode(msg.encode())
+    assert back.encode() == msg.encode()
+
+
+def test_camera_depth_is_uint16_millimetres_with_nan_for_no_return():
+    cam = _examples()[0]
+    assert len(cam.depth_mm) == 2 * 6 * 8
+    d = Camera.decode(cam.encode()).depth_array()
+    assert d.dtype == np.float32 and np.isnan(d[0, 0])
+    src = np.linspace(0.5, 9.0, 48, dtype=np.float32).reshape(6, 8)
+    assert np.nanmax(np.abs(d - src)) <= 0.0005 + 1e-6
+    assert np.array_equal(Camera.decode(cam.encode()).rgb_array(), np.arange(144, dtype=np.uint8).reshape(6, 8, 3))
+
+
+@pytest.mark.parametrize("msg", _examples(), ids=lambda m: m.KIND)
+def test_every_strict_prefix_is_rejected(msg):
+    data = msg.encode()
+    for n in sorted({0, 1, 2, len(data) // 3, len(data) // 2, len(data) - 2, len(data) - 1}):
+        with pytest.raises(DecodeError):
+            type(msg).decode(data[:n])
+
+
+def test_wrong_version_kind_extra_missing_and_bad_types_are_rejected():
+    good, _ = _split(State(0, 1, 0.2, 0.3, 0.1, 0.0).encode())
+    for mutate in (
+        lambda b: b.update(_v=SCHEMA_VERSION + 1),
+        lambda b: b.update(_k="odom"),
+        lambda b: b.update(extra=1),
+        lambda b: b.pop("theta"),
+        lambda b: b.update(v="fast"),
+        lambda b: b.update(v=True),
+        lambda b: b.update(seq=-1),
+        lambda b: b.update(theta=float("inf")),
+        lambda b: b.update(omega=float("nan")),
+    ):
+        body = dict(good)
+        mutate(body)
+        with pytest.raises(DecodeError):
+            State.decode(_frame(body))
+    with pytest.raises(DecodeError):  # the frame length must match exactly
+        State.decode(State(0, 1, 0.2, 0.3, 0.1, 0.0).encode() + b"\x00")
+    # A valid message of another kind is not this kind.
+    with pytest.raises(DecodeError):
+        Odom.decode(CmdVel(1, 1, 0.0, 0.0, 0.0).encode())
+
+
+def test_camera_with_bytes_not_matching_its_shape_is_rejected():
+    body, blobs = _split(_examples()[0].encode())
+    assert Camera.decode(_frame(body, blobs)).width == 8
+    body["width"] = 9
+    with pytest.raises(DecodeError):
+        Camera.decode(_frame(body, blobs))
+    body["width"], body["height"] = 0, 0
+    with pytest.raises(DecodeError):
+        Camera.decode(_frame(body, blobs))
+    body["width"], body["height"], body["_b"] = 8, 6, [144, 95]  # blob table not matching the bytes
+    with pytest.raises(DecodeError):
+        Camera.decode(_frame(body, blobs))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=512))
+def test_random_bytes_never_raise_anything_but_decode_error(data):
+    for cls in ALL_MESSAGES:
+        try:
+            cls.decode(data)
+        except DecodeError:
+            pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(st.text(max_size=8), st.one_of(st.integers(-2**63, 2**64 - 1), st.floats(), st.text(max_size=4), st.none(),
+                                                      st.lists(st.integers(-2**31, 2**31), max_size=4)), max_size=10))
+def test_random_maps_never_raise_anything_but_decode_error(body):
+    body = {"_v": SCHEMA_VERSION, **body}
+    for cls in ALL_MESSAGES:
+        with pytest.raises(DecodeError):
+            cls.decode(_frame({**body, "_k": cls.KIND}))

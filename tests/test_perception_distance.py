@@ -1,0 +1,124 @@
+"""Double-bounding-box distance estimator on frames rendered by the simulator.
+
+The distance step takes the MLP's bearing as its hint for (re)initialisation. To test the
+distance step alone, the hint here comes from a perfect classifier (the class centre of the
+true label, computed from the poses); everything else (tracker, detection, depth) sees only
+the rendered RGB-D frames.
+"""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from agents.perception.distance import (DistanceEstimator, Intrinsics, box_range, inner_box,
+                                        sigma_clipped_mean)
+from agents.perception.drive import DriveSpec, drive, drive_scores
+from agents.perception.temporal import TemporalFilter
+from common.config import load_config
+from common.geometry import PairState, follower_pose_for, pair_state
+from common.labels import BearingClasses
+from sim.world import World
+
+CFG = load_config()
+CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
+STRIP = CFG.perception.bearing_tol_classes * CLASSES.width_rad
+
+
+def test_inner_box_is_half_size_and_centred():
+    assert inner_box((100, 40, 140, 80)) == (110, 50, 130, 70)
+
+
+def test_sigma_clipping_removes_background():
+    rng = np.random.default_rng(0)
+    fg = rng.normal(2.0, 0.01, 700)
+    bg = rng.normal(6.0, 0.05, 300)
+    mean, kept = sigma_clipped_mean(np.concatenate([fg, bg]), 2.0, 5)
+    assert mean == pytest.approx(2.0, abs=0.01) and kept <= 700
+    assert np.concatenate([fg, bg]).mean() > 3.0  # the plain mean would be far off
+
+
+def test_depth_to_range_correction_off_axis():
+    """A flat wall at z = 2 m seen off-axis: range = z / cos(bearing), plus the face offset."""
+    cam = Intrinsics.for_frame(CFG.camera, 320, 240)
+    depth = np.full((240, 320), 2.0, np.float32)
+    box = (10, 100, 30, 140)
+    L, n = box_range(depth, box, cam, CFG.perception)
+    phi = cam.bearing_of_column(20.0)
+    assert n == 10 * 20
+    assert L == pytest.approx(2.0 / math.cos(phi) + CFG.perception.leader_face_offset_m, abs=2e-3)
+
+
+def test_too_few_depth_pixels_is_no_number():
+    cam = Intrinsics.for_frame(CFG.camera, 320, 240)
+    depth = np.full((240, 320), np.nan, np.float32)
+    L, n = box_range(depth, (100, 100, 140, 140), cam, CFG.perception)
+    assert math.isnan(L) and n == 0
+
+
+@pytest.fixture(scope="module")
+def oval_world():
+    with World("oval", CFG, 2, seed=0) as w:
+        yield w
+
+
+def _oracle_hint_estimator(world):
+    de = DistanceEstimator(CFG.camera, CFG.perception, STRIP)
+    filt = TemporalFilter(CFG.estimator.k_f)
+
+    def estimate(rgb, depth):
+        leader, follower = world.poses()
+        st = pair_state(leader, follower, CFG.controller.d_m)
+        hint = CLASSES.centre(CLASSES.label(st.phi, st.L, world.leader_box(1) is not None))
+        r = de.update(rgb, depth, hint)
+        return SimpleNamespace(L_raw=r.L, phi_raw=hint, L=filt.update(r.L), phi=hint, status=r.status,
+                               in_view=math.isfinite(r.L) and math.isfinite(hint), timings_ms={"total": 0.0})
+    return estimate
+
+
+def test_tracks_leader_and_reports_loss(oval_world):
+    spec = DriveSpec(n_frames=210, seed=2, alpha_amp_rad=0.3, leave_view=(90, 140))
+    r = drive(oval_world, _oracle_hint_estimator(oval_world), spec, CFG, progress=False)
+    assert r["skipped"] == 0
+    s = drive_scores(r, CFG)
+    assert s["truly_in_view"] > 100
+    assert s["measured_fraction"] > 0.95, s
+    assert s["L_mae_raw_m"] < 0.05, s
+    inside = r["visible"] & r["in_view"]
+    assert np.max(np.abs(r["L_raw"][inside] - r["L"][inside])) < 0.25
+    # the leader leaves the view: never a number, and the loss is reported
+    gone = ~r["visible"]
+    assert gone.sum() > 20
+    assert np.all(np.isnan(r["L_raw"][gone]))
+    assert set(r["status"][gone]) <= {"not_in_view", "track_lost"}
+    first_gone = int(np.flatnonzero(gone)[0])
+    assert r["status"][first_gone] in ("not_in_view", "track_lost")
+    # and comes back: re-initialised from the bearing hint and the depth image, then tracked
+    after = np.arange(len(gone)) > np.flatnonzero(gone)[-1]
+    assert "reinit" in set(r["status"][after])
+    assert np.mean(r["status"][after] == "ok") > 0.8
+
+
+@pytest.mark.parametrize("env", ["oval", "outdoor"])
+def test_detection_at_fixed_geometries(env):
+    """Initialisation from depth alone finds the leader across distances and bearings."""
+    cam = Intrinsics.for_frame(CFG.camera, CFG.camera.width_px, CFG.camera.height_px)
+    errors = []
+    with World(env, CFG, 2) as w:
+        leader = w.route.pose_at(5.0)
+        for L in (0.8, 1.5, 2.5, 3.9):  # below ~0.7 m the near face is closer than D_min: no depth
+            for phi in (-0.4, 0.0, 0.3):
+                f = follower_pose_for(leader, PairState(L, 0.2, phi), CFG.controller.d_m)
+                w.set_poses([leader, f])
+                frame = w.render(1)
+                de = DistanceEstimator(CFG.camera, CFG.perception, STRIP)
+                reading = de.update(frame.rgb, frame.depth, CLASSES.centre(CLASSES.label(phi)))
+                assert reading.status == "reinit", (L, phi, reading)
+                truth = w.leader_box(1)
+                # detected box overlaps the true one
+                ix = min(reading.box[2], truth[2]) - max(reading.box[0], truth[0])
+                assert ix > 0.6 * (truth[2] - truth[0])
+                errors.append(abs(reading.L - L))
+    assert np.mean(errors) < 0.05 and max(errors) < 0.12, errors
+    assert cam.width == CFG.camera.width_px

@@ -1,0 +1,151 @@
+"""Faults in a running chain of real processes: garbage on every subscribed key, a killed robot."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.bus import Bus
+from common.config import BusConfig
+from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
+
+SHORT = """
+[camera]
+width_px = 160
+height_px = 120
+[[scenario.stages]]
+duration_s = 3.0
+L_d_m = 1.5
+alpha_d_rad = 0.0
+[[scenario.stages]]
+duration_s = 5.0
+L_d_m = 1.5
+alpha_d_rad = 0.6
+"""
+
+
+def _port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _launch(tmp_path: Path, run: str, port: int, duration: float) -> subprocess.Popen:
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(SHORT)
+    cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--controller", "cbf", "--estimator", "oracle",
+           "--duration", str(duration), "--lockstep", "--config", str(cfg), "--run", run, "--port", str(port),
+           "--no-rrd", "--out", str(tmp_path / "out")]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _watch_clock(bus: Bus) -> list:
+    ticks = []
+    bus.subscribe(bus.keys.clock(), Clock, lambda m: ticks.append(m) if m.state == "running" else None)
+    return ticks
+
+
+def _wait(pred, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not pred():
+        time.sleep(0.05)
+    return pred()
+
+
+def _bad_payloads(cls, example: bytes, rng: np.random.Generator) -> list[bytes]:
+    """Random bytes, a truncated valid message of the key's type, and a valid message of another kind."""
+    other = Stats("x", 0.0, {}).encode() if cls is not Stats else Clock(0, 0.0, "done", "lockstep").encode()
+    return [rng.bytes(int(rng.integers(1, 300))), example[: int(rng.integers(1, len(example)))], other]
+
+
+def test_garbage_on_every_subscribed_key_is_dropped_and_counted_while_the_chain_runs(tmp_path):
+    run, port = f"garbage{os.getpid()}", _port()
+    proc = _launch(tmp_path, run, port, 8.0)
+    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "injector", timeout_s=30)
+    try:
+        ticks = _watch_clock(bus)
+        assert _wait(lambda: len(ticks) > 5, 90), "the chain never started"
+        k, rng = bus.keys, np.random.default_rng(0)
+        cam = Camera.from_arrays(1, 0, 0.0, np.zeros((120, 160, 3), np.uint8), np.ones((120, 160), np.float32)).encode()
+        targets = [(k.truth(), Truth, Truth(0, 0.0, ((0, 0, 0),) * 3, (False,) * 3).encode()),
+                   (k.clock(), Clock, Clock(0, 0.0, "done", "lockstep").encode()),
+                   (k.stats("robot/1"), Stats, Stats("robot/1", 0.0, {"a": 1}).encode())]
+        for i in range(3):
+            targets += [(k.camera(i), Camera, cam), (k.odom(i), Odom, Odom(i, 0, 0, 0, 0, 0, 0, 0).encode()),
+                        (k.cmd_vel(i), CmdVel, CmdVel(i, 0, 0, 0, 0).encode()),
+                        (k.state(i), State, State(i, 0, 0, 0, 0, 0).encode())]
+        targets += [(k.diag(i), Diag, b"\x81\xa2_v\x01") for i in (1, 2)]
+        sent = 0
+        for _ in range(15):
+            for key, cls, example in targets:
+                for payload in _bad_payloads(cls, example, rng):
+                    bus.put_raw(key, payload)
+                    sent += 1
+            time.sleep(0.1)
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-2000:]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["completed"] and all(c == 0 for c in m["exit_codes"].values())
+    # Every injected payload reached at least one subscriber and was rejected there (none was delivered).
+    assert m["links"]["rejected_payloads"] >= sent
+    per = m["counters"]
+    for name in ("sim", "robot/0", "robot/1", "robot/2"):
+        assert per[name]["rejected_payloads"] > 0, name
+    assert m["handler_errors"] == 0
+    assert [p["fov_violation_steps"] for p in m["pairs"]] == [0, 0]
+    assert per["robot/2"]["processed"] >= 0.95 * per["sim"]["ticks"]  # it kept stepping through the garbage
+
+
+def _pid_of(run: str, robot: int) -> int:
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        args = [a.decode(errors="replace") for a in argv]
+        if "agent" in args and run in args and "--id" in args and args[args.index("--id") + 1] == str(robot):
+            return int(d.name)
+    raise LookupError(f"no agent process for robot {robot} of run {run}")
+
+
+def test_a_killed_robot_does_not_take_the_others_down_and_its_follower_stops(tmp_path):
+    run, port = f"kill{os.getpid()}", _port()
+    proc = _launch(tmp_path, run, port, 10.0)
+    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "watcher", timeout_s=30)
+    try:
+        ticks = _watch_clock(bus)
+        assert _wait(lambda: ticks and ticks[-1].stamp > 3.0, 120), "the chain never reached t = 3 s"
+        os.kill(_pid_of(run, 1), signal.SIGKILL)
+        killed_at = ticks[-1].stamp
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-2000:]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["exit_codes"]["robot/1"] == -signal.SIGKILL
+    assert m["exit_codes"]["sim"] == 0 and m["exit_codes"]["robot/0"] == 0 and m["exit_codes"]["robot/2"] == 0
+    rec = np.load(tmp_path / "out" / "record.npz")
+    t, poses, modes = rec["t"], rec["poses"], rec["mode"]
+    assert t[-1] > killed_at + 5.0  # the run went on
+    last = t >= t[-1] - 2.0
+    moved = np.linalg.norm(poses[last][-1, :, :2] - poses[last][0, :, :2], axis=1)
+    assert moved[0] > 0.4  # the leader keeps driving its route
+    assert moved[1] < 1e-6  # the dead robot's commands timed out: the sim stopped it
+    assert moved[2] < 0.01  # its follower stopped
+    assert modes[-1, 1] == "stale_stop"  # ... because its leader's state went stale
+    assert m["pairs"][1]["fov_violation_steps"] == 0  # and stopped safely: robot 1 stays in view

@@ -1,0 +1,118 @@
+"""Dataset sampling, labels and storage: exact class boundaries, not-in-view cases, balance,
+determinism across worker counts, compact shards that load as one copy."""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from common import shards
+from common.config import load_config
+from common.geometry import PairState, follower_pose_for, pair_state
+from common.labels import BearingClasses
+from sim import dataset as ds
+from sim.world import World, min_visible_px
+
+CFG = load_config()
+CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
+D = CFG.controller.d_m
+
+
+@pytest.fixture(scope="module")
+def world():
+    with World("oval", CFG, 2, CFG.camera.mlp_width_px, CFG.camera.mlp_height_px) as w:
+        yield w
+
+
+def test_targets_are_exactly_balanced_and_geometry_hits_the_target():
+    rng = np.random.default_rng(0)
+    targets = np.concatenate([ds.chunk_targets(s, min(250, 2200 - s), CLASSES.n_outputs, rng)
+                              for s in range(0, 2200, 250)])
+    assert np.bincount(targets, minlength=22).tolist() == [100] * 22
+    for target in range(CLASSES.n_outputs):
+        for _ in range(50):
+            phi, L = ds.target_geometry(rng, CLASSES, target)
+            assert CLASSES.label(phi, L) == target
+
+
+def test_label_boundaries_and_not_in_view_cases_are_exact():
+    psi, w = CLASSES.psi_max_rad, CLASSES.width_rad
+    for k in range(CLASSES.n):
+        lo = -psi + k * w
+        assert CLASSES.label(lo + 1e-9) == k and CLASSES.label(lo + w - 1e-9) == k
+    assert CLASSES.label(psi) == CLASSES.n - 1
+    for phi, L, visible in ((psi + 1e-9, 2.0, True), (-psi - 1e-9, 2.0, True), (0.0, 0.6 - 1e-9, True),
+                            (0.0, 8.0 + 1e-9, True), (0.0, 2.0, False)):
+        assert CLASSES.label(phi, L, visible) == CLASSES.not_in_view
+    assert CLASSES.label(0.0, 0.6) != CLASSES.not_in_view and CLASSES.label(0.0, 8.0) != CLASSES.not_in_view
+
+
+def test_sampler_keeps_robots_out_of_scenery_and_prefers_near_distances(world):
+    rng = np.random.default_rng(1)
+    Ls = []
+    for k in range(600):
+        smp = ds.sample_pair(rng, world.spec, CLASSES, D, k % CLASSES.n)
+        assert not world.spec.footprints.blocked(smp.follower.x, smp.follower.y, 0.2)
+        assert not world.spec.footprints.blocked(smp.leader.x, smp.leader.y, 0.15)
+        st = pair_state(smp.leader, smp.follower, D)
+        assert math.isclose(st.L, smp.L, abs_tol=1e-9) and math.isclose(st.phi, smp.phi, abs_tol=1e-9)
+        Ls.append(smp.L)
+    Ls = np.asarray(Ls)
+    assert 0.55 < np.mean(Ls <= 4.0) < 0.75  # 65 % in [0.6, 4] m, the rest in [4, 8] m
+
+
+def test_hidden_leader_is_not_in_view(world):
+    """A leader behind the outer wall, in angle and depth range, is labelled not in view."""
+    route = world.route
+    r_wall = route.radius_m + 3.0  # oval.WALL_LAT_M
+    lead = route.pose_at(route.straight_m + math.pi * route.radius_m / 2)  # top of the right half-circle
+    centre = (route.cx + route.straight_m / 2, route.cy)
+    ang = math.atan2(lead.y - centre[1], lead.x - centre[0])
+    behind = type(lead)(centre[0] + (r_wall + 0.6) * math.cos(ang), centre[1] + (r_wall + 0.6) * math.sin(ang), 0.0)
+    foll = follower_pose_for(behind, PairState(3.0, 0.3, 0.0), D)
+    assert (math.hypot(foll.x - centre[0], foll.y - centre[1]) < r_wall - 0.5)
+    world.set_poses([behind, foll])
+    world.render_raw(1)
+    st = pair_state(behind, foll, D)
+    assert abs(st.phi) < 0.01 and CLASSES.depth_min_m < st.L < CLASSES.depth_max_m
+    visible = world.leader_pixels(1) >= min_visible_px(world.width, world.height)
+    assert not visible and CLASSES.label(st.phi, st.L, visible) == CLASSES.not_in_view
+
+
+def test_generated_dataset_is_labelled_deterministic_and_compact(tmp_path, monkeypatch):
+    monkeypatch.setattr(ds, "CHUNK", 22)
+    n = 66
+    meta = ds.generate("oval", n, "train", 7, tmp_path, CFG, workers=2, progress=False)
+    data = shards.load(tmp_path)
+    assert data.images.shape == (n, 88, 88, 3) and data.images.dtype == np.uint8
+    cam = CFG.camera
+    assert (meta["camera"]["width_px"], meta["camera"]["height_px"]) == (cam.mlp_width_px, cam.mlp_height_px)
+    assert sum(meta["counts"]) == n and meta["counts"] == np.bincount(data.labels, minlength=22).tolist()
+    assert meta["shards"] == [shards.shard_name(k) for k in range(3)]
+    nv = CLASSES.not_in_view
+    for lab, phi, L in zip(data.labels, data.phi, data.L):
+        geo = CLASSES.label(float(phi), float(L))
+        assert lab == geo or (lab == nv and geo != nv)  # only occlusion may turn a label into "not in view"
+    hidden = sum(1 for lab, phi, L in zip(data.labels, data.phi, data.L)
+                 if lab == nv and CLASSES.label(float(phi), float(L)) != nv)
+    assert meta["not_in_view_reasons"]["hidden"] == hidden
+    assert sum(meta["not_in_view_reasons"].values()) == meta["counts"][nv] >= n // 22
+
+    # Chunk 1 re-rendered in this process is identical to what the pool wrote.
+    with World("oval", CFG, 2, CFG.camera.mlp_width_px, CFG.camera.mlp_height_px) as w:
+        rng = np.random.default_rng(ds._seed_seq(7, "train", 1))
+        res = ds.render_chunk(w, CLASSES, CFG, rng, ds.chunk_targets(22, 22, CLASSES.n_outputs, rng))
+    assert np.array_equal(res["images"], data.images[22:44]) and np.array_equal(res["labels"], data.labels[22:44])
+
+    # Compact: 28,000 images stay under 1 GB on disk.
+    per_image = sum((tmp_path / s).stat().st_size for s in meta["shards"]) / n
+    assert per_image * 28000 < 1e9
+    # One copy in RAM: loading allocates the final arrays plus at most one shard in flight.
+    tracemalloc.start()
+    again = shards.load(tmp_path)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < again.images.nbytes + 2.5 * (again.images.nbytes / 3)
