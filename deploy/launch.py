@@ -33,6 +33,10 @@ from common.messages import Diag, Stats, Truth
 PAIR_KEYS = ("sent", "dropped", "delivered")
 
 
+class RunFailed(RuntimeError):
+    """A run that produced nothing to report (one-line reason naming the logs)."""
+
+
 # -- shared arguments --------------------------------------------------------------------------
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="TOML configuration file (defaults: the paper's values)")
@@ -131,7 +135,7 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
             counters = node.run(stop)
         finally:
             node.close()
-    print(json.dumps({"robot": robot, **{k: counters[k] for k in ("steps", "skipped", "rejected_payloads")}}))
+    print(json.dumps({"robot": robot, **counters}))
     return 0
 
 
@@ -360,12 +364,12 @@ def launch(args: argparse.Namespace) -> dict:
         bus.close()
     a = record.arrays(cfg)
     if len(a["t"]) < 2:
-        raise RuntimeError(f"the run produced no ground truth; see {out / 'logs'}")
+        raise RunFailed(f"the run produced no ground truth (exit codes {codes}); see the logs in {out / 'logs'}")
     summary = summarise(counters, rejected)
     metrics = compute_metrics(a, cfg, args.controller, args.estimator, args.robots, links=summary.pop("links"))
     metrics.update(summary)
     metrics.update({"env": args.env, "clock": cfg.runtime.clock, "run": run, "interrupted": stop.is_set(),
-                    "completed": bool(ok), "missing_diag_steps": int(a["missing_diag"]), "exit_codes": codes,
+                    "completed": bool(ok) and all(c == 0 for c in codes.values()), "missing_diag_steps": int(a["missing_diag"]), "exit_codes": codes,
                     "link_config": {"drop_prob": cfg.link.drop_prob, "latency_ms": cfg.link.latency_ms,
                                     "jitter_ms": cfg.link.jitter_ms}, "counters": counters})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")

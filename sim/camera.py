@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pybullet as p
@@ -28,7 +29,7 @@ from common.geometry import Pose, front_point
 
 SKY_TOP_RAD = math.radians(45.0)  # elevation of row 0 of a sky panorama (last row: the horizon)
 NEAR_M = 0.02  # near clip plane: well below D_min, so too-close leaders still render
-FAR_M = 120.0  # far clip plane: beyond every world's sky
+FAR_M = 120.0  # far clip plane: beyond every world's scenery
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,22 @@ class Backdrop:
     ground: np.ndarray  # (N, N, 3) uint8 lit ground texture over [-extent, extent]^2, row 0 at +y
     extent_m: float
     sky: np.ndarray  # (Hs, Ws, 3) uint8 sky panorama
+
+    @cached_property
+    def ground_rgba32(self) -> np.ndarray:
+        """Ground texels packed as one uint32 RGBA word each, flattened (fast gathers)."""
+        return _pack_rgba(self.ground).reshape(-1)
+
+    @cached_property
+    def sky_rgba32(self) -> np.ndarray:
+        return _pack_rgba(self.sky)
+
+
+def _pack_rgba(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 RGB -> (...) uint32 holding the bytes R, G, B, 255 (the renderer's RGBA)."""
+    rgba = np.full(rgb.shape[:-1] + (4,), 255, np.uint8)
+    rgba[..., :3] = rgb
+    return rgba.view(np.uint32)[..., 0]
 
 
 @dataclass(frozen=True)
@@ -72,15 +89,17 @@ class PinholeCamera:
         self.vfov_rad = 2.0 * math.atan((height / 2.0) / self.fx)
         left = width / 2.0 - (np.arange(width) + 0.5)  # ray components [px]: forward fx, left, up
         up = height / 2.0 - (np.arange(height) + 0.5)
-        self._azimuth = np.broadcast_to(np.arctan2(left, self.fx)[None, :], (height, width))
-        self._elevation = np.arctan2(up[:, None], np.hypot(self.fx, left)[None, :])
-        # Ground hit of each downward ray, camera-aligned horizontal frame [m]: forward = z-depth.
-        down = up < 0
-        scale = np.zeros(height)
-        scale[down] = cam.mount_height_m / -up[down]
-        self._below = np.broadcast_to(down[:, None], (height, width))
-        self._fwd = np.broadcast_to((self.fx * scale)[:, None], (height, width))
-        self._left = left[None, :] * scale[:, None]
+        # Rows [0, horizon) look up (sky), rows [horizon, H) down (ground).
+        self._horizon = int(np.count_nonzero(up > 0))
+        self._azimuth = np.arctan2(left, self.fx)  # per column, relative to the heading
+        elevation = np.arctan2(up[: self._horizon, None], np.hypot(self.fx, left)[None, :])
+        self._sky_frac = np.clip(1.0 - elevation / SKY_TOP_RAD, 0.0, 1.0)  # 0 at SKY_TOP_RAD, 1 at horizon
+        # Ground hit of each downward ray in the camera-aligned horizontal frame [m]:
+        # forward distance (= z-depth) and leftward offset.
+        scale = cam.mount_height_m / -up[self._horizon :]
+        self._fwd = np.ascontiguousarray(np.broadcast_to((self.fx * scale)[:, None], (len(scale), width)),
+                                         dtype=np.float32)
+        self._left = (left[None, :] * scale[:, None]).astype(np.float32)
         proj = list(p.computeProjectionMatrixFOV(
             fov=math.degrees(self.vfov_rad), aspect=width / height, nearVal=NEAR_M, farVal=FAR_M
         ))
@@ -112,29 +131,30 @@ class PinholeCamera:
         """Depth buffer in [0, 1] -> z-depth [m] along the optical axis."""
         return (FAR_M * NEAR_M / (FAR_M - (FAR_M - NEAR_M) * buf)).astype(np.float32)
 
-    def fill_backdrop(self, rgb: np.ndarray, depth: np.ndarray, empty: np.ndarray, pose: Pose,
+    def fill_backdrop(self, rgba32: np.ndarray, depth: np.ndarray, empty: np.ndarray, pose: Pose,
                       backdrop: Backdrop) -> None:
-        """Paint ground and sky into rgb (and the ground's z-depth into depth) where `empty`."""
-        ground = empty & self._below
-        if ground.any():
+        """Paint ground and sky into the (H, W) uint32 RGBA image (and the ground's z-depth into
+        depth) where `empty`."""
+        h0 = self._horizon
+        if empty[h0:].any():
             ox, oy, _ = self.optical_centre(pose)
             c, s = math.cos(pose.theta), math.sin(pose.theta)
-            fwd, lft = self._fwd[ground], self._left[ground]
-            x, y = ox + c * fwd - s * lft, oy + s * fwd + c * lft
             n, e = backdrop.ground.shape[0], backdrop.extent_m
-            col = np.clip(((x + e) * (n / (2 * e))).astype(np.int64), 0, n - 1)
-            row = np.clip(((e - y) * (n / (2 * e))).astype(np.int64), 0, n - 1)
-            rgb[ground] = backdrop.ground[row, col]
-            depth[ground] = fwd
-        sky = empty & ~self._below
-        if sky.any():
+            k = n / (2.0 * e)
+            col = ((ox + e + c * self._fwd - s * self._left) * k).astype(np.int32)
+            row = ((e - oy - s * self._fwd - c * self._left) * k).astype(np.int32)
+            np.clip(col, 0, n - 1, out=col)
+            np.clip(row, 0, n - 1, out=row)
+            texels = np.take(backdrop.ground_rgba32, row * n + col)
+            np.copyto(rgba32[h0:], texels, where=empty[h0:])
+            np.copyto(depth[h0:], self._fwd, where=empty[h0:])
+        if h0 and empty[:h0].any():
             hs, ws = backdrop.sky.shape[:2]
-            az = (pose.theta + self._azimuth[sky]) % (2.0 * math.pi)
-            col = np.minimum((az * (ws / (2.0 * math.pi))).astype(np.int64), ws - 1)
-            frac = np.clip(self._elevation[sky] / SKY_TOP_RAD, 0.0, 1.0)
-            row = np.minimum(((1.0 - frac) * hs).astype(np.int64), hs - 1)
-            rgb[sky] = backdrop.sky[row, col]
-            depth[sky] = np.inf
+            az = (pose.theta + self._azimuth) % (2.0 * math.pi)
+            col = np.minimum((az * (ws / (2.0 * math.pi))).astype(np.int32), ws - 1)
+            row = np.minimum((self._sky_frac * hs).astype(np.int32), hs - 1)
+            np.copyto(rgba32[:h0], backdrop.sky_rgba32[row, col[None, :]], where=empty[:h0])
+            np.copyto(depth[:h0], np.float32(np.inf), where=empty[:h0])
 
     def render(self, client: int, pose: Pose, light: Lighting, backdrop: Backdrop,
                rng: np.random.Generator | None = None) -> RawImage:
@@ -153,13 +173,13 @@ class PinholeCamera:
             renderer=p.ER_TINY_RENDERER,
             physicsClientId=client,
         )
-        rgb = np.asarray(rgba, np.uint8).reshape(self.height, self.width, 4)[:, :, :3]
+        rgba = np.array(rgba, np.uint8).reshape(self.height, self.width, 4)  # own writable copy
         depth = self.linearise(np.asarray(buf, np.float32).reshape(self.height, self.width))
         seg = np.asarray(seg, np.int32).reshape(self.height, self.width)
-        rgb = np.array(rgb)  # writable copy
         empty = seg < 0
         if empty.any():
-            self.fill_backdrop(rgb, depth, empty, pose, backdrop)
+            self.fill_backdrop(rgba.view(np.uint32)[:, :, 0], depth, empty, pose, backdrop)
+        rgb = np.ascontiguousarray(rgba[:, :, :3])
         if rng is not None and self.cfg.rgb_noise_std > 0:
             noisy = rgb.astype(np.float32) + rng.normal(0.0, self.cfg.rgb_noise_std, rgb.shape)
             rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)

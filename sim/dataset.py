@@ -207,6 +207,8 @@ def generate(env: str, n: int, split: str, seed: int, out: str | Path, cfg: Fovg
             for k in REASONS:
                 reasons[k] += r[k]
             bar.update(k_images)
+        pool.close()
+        pool.join()  # workers exit cleanly (their CPU time is then accounted to this process)
     seconds = time.perf_counter() - t0
     cam = cfg.camera
     meta = {

@@ -96,6 +96,11 @@ def build_robot(client: int) -> int:
     return body
 
 
+def hide(client: int, body: int) -> None:
+    """Move a robot body far below the ground, out of every view."""
+    p.resetBasePositionAndOrientation(body, [0.0, 0.0, -1000.0], [0.0, 0.0, 0.0, 1.0], physicsClientId=client)
+
+
 def place(client: int, body: int, pose: Pose) -> None:
     """Put a robot body at a world-frame pose (x [m], y [m], theta [rad])."""
     q = p.getQuaternionFromEuler([0.0, 0.0, pose.theta])

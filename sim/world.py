@@ -20,7 +20,7 @@ import pybullet as p
 from common.config import FovguardConfig
 from common.geometry import Pose
 from sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
-from sim.robot import build_robot, place
+from sim.robot import build_robot, hide, place
 from sim.scenario import OvalRoute, initial_chain
 from sim.unicycle import clip_command, integrate_unicycle
 from sim.worlds import build_world
@@ -152,7 +152,14 @@ class World:
         """RGB, depth and segmentation mask of robot i's camera (truth: the mask is not a sensor)."""
         self._check(i)
         cam = self.camera_at(width or self.width, height or self.height)
-        raw = cam.render(self.client, self._poses[i], self.spec.light, self.backdrop, self.rng if noise else None)
+        # The camera sits on the robot's own front face; that face lies on the camera plane
+        # (w = 0), where the tiny renderer divides by zero and can loop for ever. The body is
+        # behind the camera and never in its image, so it is taken out while rendering.
+        hide(self.client, self.bodies[i])
+        try:
+            raw = cam.render(self.client, self._poses[i], self.spec.light, self.backdrop, self.rng if noise else None)
+        finally:
+            place(self.client, self.bodies[i], self._poses[i])
         self._last[i] = raw
         self._fresh[i] = True
         return raw

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from deploy.recording import verify
+
 SHORT = """
 [camera]
 width_px = 160
@@ -54,6 +56,7 @@ def test_lossy_chain_cbf_holds_the_fov_and_the_baseline_loses_it_in_stage_2(tmp_
         assert links["rejected_payloads"] == 0
         assert m[c]["link_config"] == {"drop_prob": 0.2, "latency_ms": 50.0, "jitter_ms": 0.0}
         assert (runs[c] / "pairs.png").stat().st_size > 10_000 and (runs[c] / "run.rrd").stat().st_size > 10_000
+        assert verify(runs[c] / "run.rrd")  # one merged recording that Rerun loads
     assert [p["fov_violation_steps"] for p in m["cbf"]["pairs"]] == [0, 0]
     assert any(p["stages"][0]["fov_violation_steps"] == 0 and p["stages"][1]["fov_violation_steps"] > 0
                for p in m["baseline"]["pairs"])

@@ -149,3 +149,41 @@ def test_a_killed_robot_does_not_take_the_others_down_and_its_follower_stops(tmp
     assert moved[2] < 0.01  # its follower stopped
     assert modes[-1, 1] == "stale_stop"  # ... because its leader's state went stale
     assert m["pairs"][1]["fov_violation_steps"] == 0  # and stopped safely: robot 1 stays in view
+
+
+def _processes_of(run: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if run.encode() in (d / "cmdline").read_bytes().split(b"\0"):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
+    run, port = f"sigint{os.getpid()}", _port()
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(SHORT)
+    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "oracle",
+                             "--duration", "600", "--config", str(cfg), "--run", run, "--port", str(port),
+                             "--no-rrd", "--out", str(tmp_path / "out")], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "watcher", timeout_s=30)
+    try:
+        ticks = _watch_clock(bus)
+        assert _wait(lambda: ticks and ticks[-1].stamp > 1.0, 120), "the chain never started"
+        assert len(_processes_of(run)) == 5  # launcher, sim, three robots
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out[-2000:]
+    assert _wait(lambda: not _processes_of(run), 10), "orphaned processes"
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["interrupted"] and not m["completed"] and m["duration_s"] > 1.0
+    assert all(c == 0 for c in m["exit_codes"].values())  # every child shut down cleanly on the signal

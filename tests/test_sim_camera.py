@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pybullet as p
@@ -180,9 +182,15 @@ def test_composited_ground_matches_the_rasterised_ground(world):
     assert max(depth_err) < 1e-3, depth_err
 
 
-def test_the_follower_never_sees_its_own_body(world):
-    rng = np.random.default_rng(4)
-    for _ in range(20):
-        f = Pose(*rng.uniform(-5, 5, 2), rng.uniform(-math.pi, math.pi))
-        world.set_poses([Pose(60.0, 60.0, 0.0), f])
-        assert not (world.render_raw(1).seg == world.bodies[1]).any()
+def test_render_terminates_where_the_own_front_face_is_on_the_camera_plane():
+    """Regression: this pose made pybullet's tiny renderer loop for ever (the follower's own
+    front face lies on its camera plane). Run in a subprocess so a regression fails, not hangs."""
+    code = (
+        "from common.config import load_config; from common.geometry import Pose; from sim.world import World\n"
+        "w = World('oval', load_config(), 2, 88, 88)\n"
+        "w.set_poses([Pose(7.5972067070054505, -2.377433618914814, 1.1586365253499569),"
+        " Pose(0.01994602882363239, -3.714351558086178, -0.07426718856401404)])\n"
+        "w.render(1); print('rendered')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and "rendered" in res.stdout, res.stderr[-500:]

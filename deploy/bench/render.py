@@ -3,13 +3,16 @@
 Frame rates: robot 1's camera in world --env, the robots driving along the route, rendered in
 interleaved blocks at 88x88, at the dataset (MLP) resolution and at the camera's native
 resolution so that machine noise hits all alike; medians over blocks. The dataset rate is one
-real `fovguard dataset` generation (all workers, start-up included) into a temporary folder.
+real `fovguard dataset` generation (all workers, start-up included) into a temporary folder;
+on a shared machine its wall-clock rate depends on the other jobs, so the workers' CPU time is
+reported too (images per CPU second, and the 28,000-image time it implies on idle cores).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 
@@ -71,15 +74,23 @@ def run(args: argparse.Namespace) -> dict:
     out["dataset_images_per_s"] = None  # null when skipped (--dataset-n 0)
     if args.dataset_n:
         with tempfile.TemporaryDirectory(prefix="fovguard-bench-") as tmp:
+            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             meta = generate(args.env, args.dataset_n, "train", 0, tmp, cfg, workers=args.workers)
             seconds = time.perf_counter() - t0
+            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
         out.update({
             "dataset_images_per_s": round(args.dataset_n / seconds, 1),
             "dataset_n": args.dataset_n,
             "dataset_seconds": round(seconds, 2),
             "dataset_workers": meta["workers"],
             "projected_28000_s": round(28000 / (args.dataset_n / seconds), 1),
+            # Load-independent view: worker CPU seconds (start-up included); on W idle cores
+            # 28,000 images need about 28000 * cpu_per_image / W seconds.
+            "dataset_worker_cpu_s": round(cpu, 2),
+            "dataset_images_per_cpu_s": round(args.dataset_n / cpu, 1),
+            "projected_28000_s_on_idle_cores": round(28000 * cpu / args.dataset_n / meta["workers"], 1),
         })
     out["load_average_1min_before"] = round(load_before, 2)
     out["cpu_count"] = os.cpu_count()

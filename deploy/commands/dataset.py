@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import cv2
+import numpy as np
+
 from common.config import load_config
 from deploy.cli import UsageError
 from sim.dataset import SPLITS, generate
@@ -25,6 +28,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace a dataset already in --out")
 
 
+def write_preview(out: Path, meta: dict, cols: int = 8, rows: int = 4) -> Path:
+    """PNG contact sheet of the first shard's images, each captioned with its label."""
+    with np.load(out / meta["shards"][0]) as z:
+        images, labels = z["images"][: cols * rows], z["labels"][: cols * rows]
+    s, cap = images.shape[1] * 2, 16
+    sheet = np.full((rows * (s + cap), cols * s, 3), 255, np.uint8)
+    nv = meta["classes"]["not_in_view"]
+    for k, (img, lab) in enumerate(zip(images, labels)):
+        r, c = divmod(k, cols)
+        y = r * (s + cap)
+        sheet[y : y + s, c * s : (c + 1) * s] = cv2.resize(img, (s, s), interpolation=cv2.INTER_NEAREST)
+        text = "not in view" if lab == nv else f"class {lab}"
+        cv2.putText(sheet, text, (c * s + 4, y + s + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    path = out / "preview.png"
+    cv2.imwrite(str(path), sheet[:, :, ::-1])
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
     if args.n < 1:
         raise UsageError(f"--n must be at least 1, got {args.n}")
@@ -35,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
-    old = sorted(out.glob("shard-*.npz")) + ([out / "meta.json"] if (out / "meta.json").exists() else [])
+    old = sorted(out.glob("shard-*.npz")) + [f for f in (out / "meta.json", out / "preview.png") if f.exists()]
     if old and not args.force:
         raise UsageError(f"{out} already holds a dataset ({len(old)} files); pass --force to replace it")
     cfg = load_config(args.config)
@@ -46,4 +67,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {meta['n']} images ({args.env}/{args.split}, seed {args.seed}) to {out} in {meta['seconds']:.1f} s "
           f"({meta['n'] / meta['seconds']:.0f} img/s, {size_mb:.0f} MB); counts per class: {meta['counts']}; "
           f"not in view: {meta['not_in_view_reasons']}")
+    print(f"preview: {write_preview(out, meta)}")
     return 0

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
-from deploy.launch import add_config_arguments, launch
+from deploy.launch import RunFailed, add_config_arguments, launch
 
 NAME = "launch"
 HELP = "run the simulator and N robot processes locally; write DIR/metrics.json, pairs.png, run.rrd"
@@ -30,7 +31,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    m = launch(args)
+    try:
+        m = launch(args)
+    except RunFailed as err:
+        print(f"fovguard launch: {err}", file=sys.stderr)
+        return 1
     pairs = [{"follower": p["follower"], "fov_violation_steps": p["fov_violation_steps"]} for p in m["pairs"]]
     print(json.dumps({"out": args.out, "completed": m["completed"], "pairs": pairs, "links": m["links"],
                       "e2e_ms": m["e2e_ms"], "realtime_factor": m["realtime_factor"],

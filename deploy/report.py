@@ -1,0 +1,290 @@
+"""`fovguard report`: the paper's experiments over the real multi-process system, one report.
+
+Every run goes through `fovguard launch` (lockstep, learned estimator unless stated), so the
+report measures what a user would run. Each run keeps its own directory with metrics.json,
+record.npz, pairs.png and run.rrd; the report adds comparison figures and DIR/report.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from common.config import FovguardConfig, load_config  # noqa: E402
+from deploy.errors import UsageError  # noqa: E402
+from sim.plots import plot_pairs  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the report runs. quick: short stages and reduced grids, for CI."""
+
+    stage_s: float
+    drops: tuple[float, ...]
+    latencies_ms: tuple[float, ...]
+    chains: tuple[int, ...]
+    drive_frames: int
+
+    @classmethod
+    def make(cls, quick: bool) -> "Plan":
+        if quick:
+            return cls(stage_s=6.0, drops=(0.0, 0.3), latencies_ms=(0.0, 100.0), chains=(2, 4), drive_frames=150)
+        return cls(stage_s=20.0, drops=(0.0, 0.1, 0.2, 0.3, 0.5), latencies_ms=(0.0, 50.0, 100.0, 200.0),
+                   chains=(2, 4, 6, 8, 10), drive_frames=900)
+
+
+@dataclass
+class Run:
+    name: str
+    metrics: dict
+    record: dict
+    wall_s: float
+
+
+class Reporter:
+    def __init__(self, out: Path, model: Path, plan: Plan, reuse: bool, config: str | None) -> None:
+        self.out, self.model, self.plan, self.reuse = out, model, plan, reuse
+        self.config_path = out / "scenario.toml"
+        base = load_config(config)
+        stages = [
+            {"duration_s": plan.stage_s, "L_d_m": s.L_d_m, "alpha_d_rad": s.alpha_d_rad} for s in base.scenario.stages
+        ]
+        self.config_path.write_text(_toml({"scenario": {"stages": stages}}, config))
+        self.cfg: FovguardConfig = load_config(self.config_path)
+        self.duration = self.cfg.scenario.duration_s
+        self.log: list[str] = []
+
+    def launch(self, name: str, *, env="oval", robots=2, controller="cbf", estimator="learned",
+               drop=0.0, latency_ms=0.0) -> Run:
+        """One `fovguard launch` run in DIR/runs/<name> (reused when complete and --reuse)."""
+        d = self.out / "runs" / name
+        cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", str(robots), "--env", env,
+               "--controller", controller, "--estimator", estimator, "--duration", f"{self.duration:g}",
+               "--drop", f"{drop:g}", "--latency-ms", f"{latency_ms:g}", "--lockstep",
+               "--config", str(self.config_path), "--out", str(d)]
+        if estimator == "learned":
+            cmd += ["--model", str(self.model)]
+        done = d / "metrics.json"
+        t0 = time.monotonic()
+        if not (self.reuse and done.is_file() and json.loads(done.read_text()).get("completed")):
+            print(f"[report] {name}: {shlex.join(cmd[2:])}", flush=True)
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            if r.returncode != 0 or not done.is_file():
+                tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["no output"]
+                raise RuntimeError(f"run {name} failed (exit {r.returncode}): {tail[0]}")
+        wall = time.monotonic() - t0
+        self.log.append(shlex.join(["fovguard", *cmd[3:]]))
+        with np.load(d / "record.npz", allow_pickle=False) as z:
+            record = {k: z[k] for k in z.files}
+        return Run(name, json.loads(done.read_text()), record, wall)
+
+    def compare(self, tag: str, env: str, robots: int) -> dict[str, Run]:
+        return {c: self.launch(f"{tag}-{c}", env=env, robots=robots, controller=c) for c in ("cbf", "baseline")}
+
+
+def _toml(doc: dict, base: str | None) -> str:
+    """A TOML file: the base config's text (if any) with the scenario stages replaced."""
+    lines = []
+    if base:
+        text = Path(base).read_text()
+        if "[[scenario.stages]]" in text:
+            raise UsageError("--config must not set scenario.stages: the report sets the stage schedule")
+        lines.append(text.rstrip())
+    for st in doc["scenario"]["stages"]:
+        lines.append("[[scenario.stages]]")
+        lines.extend(f"{k} = {v!r}" for k, v in st.items())
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(x, digits=3) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "n/a"
+    return f"{x:.{digits}f}" if isinstance(x, float) else str(x)
+
+
+def _pair_rows(run: Run, pair: int) -> dict:
+    p = run.metrics["pairs"][pair]
+    st = p["stages"]
+    return {
+        "viol": p["fov_violation_steps"],
+        "first": p.get("first_violation_s"),
+        "L1": st[0]["settled_abs_L_m"], "a1": st[0]["settled_abs_alpha_rad"],
+        "L3": st[2]["settled_abs_L_m"], "a3": st[2]["settled_abs_alpha_rad"],
+        "act": [s["filter_active_fraction"] for s in st],
+        "mae": p.get("bearing_mae_deg"), "dmae": p.get("distance_mae_m"),
+    }
+
+
+def _comparison_section(title: str, runs: dict[str, Run], pair: int, png: str) -> list[str]:
+    c, b = _pair_rows(runs["cbf"], pair), _pair_rows(runs["baseline"], pair)
+    return [
+        f"### {title}", "", f"![{title}]({png})", "",
+        "| controller | FOV violation steps | first violation [s] | stage 1 settled abs L err [m] / alpha err [deg] | "
+        "stage 3 settled abs L err [m] / alpha err [deg] | filter active per stage | bearing MAE [deg] | distance MAE [m] |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        *[
+            f"| {name} | {r['viol']} | {_fmt(r['first'], 2)} | {_fmt(r['L1'])} / {_fmt(_deg(r['a1']), 2)} | "
+            f"{_fmt(r['L3'])} / {_fmt(_deg(r['a3']), 2)} | {' / '.join(f'{x:.2f}' for x in r['act'])} | "
+            f"{_fmt(r['mae'], 2)} | {_fmt(r['dmae'])} |"
+            for name, r in (("CBF-QP", c), ("baseline", b))
+        ],
+        "",
+    ]
+
+
+def _deg(x):
+    return None if x is None else math.degrees(x)
+
+
+def _heatmap(values: np.ndarray, drops, lats, title: str, fmt: str, out: Path, cmap: str) -> None:
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    im = ax.imshow(values, cmap=cmap, origin="lower", aspect="auto")
+    ax.set_xticks(range(len(lats)), [f"{x:g}" for x in lats])
+    ax.set_yticks(range(len(drops)), [f"{100 * x:g}" for x in drops])
+    ax.set_xlabel("leader-state latency [ms]")
+    ax.set_ylabel("leader-state drop [%]")
+    for i in range(len(drops)):
+        for j in range(len(lats)):
+            ax.text(j, i, format(values[i, j], fmt), ha="center", va="center", color="w" if values[i, j] > np.nanmax(values) / 2 else "k")
+    fig.colorbar(im, ax=ax)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config: str | None = None) -> Path:
+    if not model.is_file():
+        raise UsageError(f"model {model} not found: train one with `fovguard train` (make demo does)")
+    out.mkdir(parents=True, exist_ok=True)
+    plan = Plan.make(quick)
+    rep = Reporter(out, model, plan, reuse, config)
+    cfg = rep.cfg
+    t_start = time.monotonic()
+    md = ["# fovguard: the paper's experiments, measured", ""]
+
+    # 1-3: CBF vs baseline comparisons.
+    oval2 = rep.compare("oval2", "oval", 2)
+    plot_pairs({k: r.record for k, r in oval2.items()}, cfg, out / "fig_oval2.png", title="oval track, 2 robots")
+    outdoor2 = rep.compare("outdoor2", "outdoor", 2)
+    plot_pairs({k: r.record for k, r in outdoor2.items()}, cfg, out / "fig_outdoor2.png",
+               title="outdoor night, 2 robots (model trained on the oval track only)")
+    oval3 = rep.compare("oval3", "oval", 3)
+    plot_pairs({k: r.record for k, r in oval3.items()}, cfg, out / "fig_oval3_pair2.png", pairs=[1],
+               title="oval track, 3 robots, second pair")
+    md += ["## 1-3. CBF-QP vs baseline", "",
+           "Lockstep runs through `fovguard launch`, learned estimators (bearing MLP + double bounding box). "
+           "Settled errors are mean absolute errors over the last 5 s of a stage.", ""]
+    md += _comparison_section("1. Oval track, 2 robots", oval2, 0, "fig_oval2.png")
+    md += _comparison_section("2. Outdoor night, 2 robots", outdoor2, 0, "fig_outdoor2.png")
+    md += _comparison_section("3. Oval track, 3 robots, second pair", oval3, 1, "fig_oval3_pair2.png")
+    mae_oval = oval2["cbf"].metrics["pairs"][0].get("bearing_mae_deg")
+    mae_out = outdoor2["cbf"].metrics["pairs"][0].get("bearing_mae_deg")
+    md += [f"Bearing MAE of the learned estimator in the CBF runs (from the runs' ground truth): "
+           f"oval track {_fmt(mae_oval, 2)} deg, outdoor night {_fmt(mae_out, 2)} deg.", ""]
+
+    # 4: temporal filter on one rendered drive.
+    from agents.perception.drive import filter_figure
+
+    drive = filter_figure(model, cfg, "oval", plan.drive_frames, out / "fig_filter.png")
+    md += ["## 4. Temporal filter", "", "![filter](fig_filter.png)", "",
+           f"Bearing MAE on one rendered oval drive of {plan.drive_frames} frames: raw MLP "
+           f"{_fmt(drive['phi_raw_mae_deg'], 2)} deg, filtered {_fmt(drive['phi_filtered_mae_deg'], 2)} deg.", ""]
+
+    # 5: leader-state drop and latency.
+    drops, lats = plan.drops, plan.latencies_ms
+    viol = np.zeros((len(drops), len(lats)))
+    err = np.zeros_like(viol)
+    stale = np.zeros_like(viol)
+    for i, p in enumerate(drops):
+        for j, lat in enumerate(lats):
+            r = rep.launch(f"link-d{int(100 * p)}-l{int(lat)}", drop=p, latency_ms=lat)
+            pr = r.metrics["pairs"][0]
+            viol[i, j] = pr["fov_violation_steps"]
+            err[i, j] = np.nanmean([s["rmse_L_m"] for s in pr["stages"]])
+            modes = np.asarray(r.record["mode"])[:, 0]
+            stale[i, j] = float(np.mean(np.isin(modes, ("stale_stop", "no_leader"))))
+    _heatmap(viol, drops, lats, "FOV violation steps (CBF, 2 robots)", ".0f", out / "fig_link_violations.png", "Reds")
+    _heatmap(err, drops, lats, "mean per-stage RMSE of L [m] (CBF, 2 robots)", ".3f", out / "fig_link_error.png", "Blues")
+    md += ["## 5. Leader-state drop and latency (CBF, oval track, 2 robots)", "",
+           "![violations](fig_link_violations.png) ![error](fig_link_error.png)", "",
+           "| drop | latency [ms] | FOV violation steps | mean RMSE L [m] | share of steps stopped for stale state |",
+           "| --- | --- | --- | --- | --- |"]
+    for i, p in enumerate(drops):
+        for j, lat in enumerate(lats):
+            md.append(f"| {100 * p:g}% | {lat:g} | {viol[i, j]:.0f} | {err[i, j]:.3f} | {100 * stale[i, j]:.1f}% |")
+    broken = [(p, lat) for i, p in enumerate(drops) for j, lat in enumerate(lats) if viol[i, j] > 0]
+    md += ["", "No violations in any cell." if not broken else
+           "Violations in: " + ", ".join(f"{100 * p:g}% / {lat:g} ms" for p, lat in broken) +
+           f". The follower treats leader state older than {cfg.link.stale_after_s:g} s as stale and ramps to a "
+           "stop; between messages it propagates the leader's heading with the last omega, so what breaks the "
+           "filter's guarantee is the leader's command changing while its state is late or missing.", ""]
+
+    # 6: chain length.
+    rows = []
+    for n in plan.chains:
+        r = rep.launch(f"chain-{n}", robots=n)
+        rtf = r.metrics.get("realtime_factor") or math.nan
+        wall_per_sim = 1.0 / rtf if rtf and rtf > 0 else math.nan
+        rows.append((n, wall_per_sim, wall_per_sim / n, r.metrics["pairs"][-1]["fov_violation_steps"]))
+    ns = np.array([r[0] for r in rows], float)
+    ws = np.array([r[1] for r in rows], float)
+    slope, icpt = np.polyfit(ns, ws, 1) if len(ns) >= 2 else (math.nan, math.nan)
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    ax.plot(ns, ws, "o-", label="measured")
+    ax.plot(ns, slope * ns + icpt, "k--", lw=1.0, label=f"linear fit: {slope:.3f} N + {icpt:.3f}")
+    ax.set_xlabel("robots N")
+    ax.set_ylabel("wall seconds per simulated second")
+    ax.set_title("lockstep cost against chain length")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig_chain_cost.png", dpi=110)
+    plt.close(fig)
+    md += ["## 6. Chain length (lockstep, CBF, oval track)", "", "![cost](fig_chain_cost.png)", "",
+           "| robots | wall s per sim s | wall s per sim s per robot | FOV violation steps, last pair |",
+           "| --- | --- | --- | --- |",
+           *[f"| {n} | {w:.3f} | {wr:.3f} | {v} |" for n, w, wr, v in rows], ""]
+
+    # Provenance.
+    elapsed = time.monotonic() - t_start
+    md += ["## Machine and command", "",
+           f"- machine: {platform.machine()}, {platform.processor() or 'unknown CPU'}, "
+           f"{_cores()} cores, Python {platform.python_version()}, {platform.platform()}",
+           f"- total wall time: {elapsed / 60:.1f} min; stage length {plan.stage_s:g} s"
+           + (" (--quick)" if quick else ""),
+           f"- regenerate: `fovguard report --out {out}{' --quick' if quick else ''} --model {model}`",
+           "", "Runs (each with metrics.json, record.npz, pairs.png, run.rrd under runs/):", "",
+           *[f"- `{c}`" for c in rep.log], ""]
+    path = out / "report.md"
+    path.write_text("\n".join(md))
+    summary = {"oval2": oval2, "outdoor2": outdoor2, "oval3": oval3}
+    (out / "summary.json").write_text(json.dumps({
+        "quick": quick,
+        "cbf_violations": {k: [p["fov_violation_steps"] for p in v["cbf"].metrics["pairs"]] for k, v in summary.items()},
+        "baseline_violations": {k: [p["fov_violation_steps"] for p in v["baseline"].metrics["pairs"]] for k, v in summary.items()},
+        "bearing_mae_deg": {"oval": mae_oval, "outdoor": mae_out},
+        "link_violations": viol.tolist(), "drops": list(drops), "latencies_ms": list(lats),
+        "chain": [{"robots": n, "wall_per_sim_s": w, "per_robot": wr, "last_pair_violations": v} for n, w, wr, v in rows],
+        "filter": drive,
+    }, indent=2))
+    return path
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 0

@@ -1,0 +1,99 @@
+"""docker-compose.yml validates, and each fovguard service's command, run locally with its
+environment, starts and connects (through a local Zenoh router standing in for the router image)."""
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import zenoh
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = ROOT / "docker-compose.yml"
+
+
+def _compose_config() -> dict:
+    """The resolved compose file (validated by docker-compose), as a dict."""
+    exe = shutil.which("docker-compose")
+    if exe is None:
+        pytest.skip("docker-compose is not installed (Debian package docker-compose; `make system-deps`)")
+    res = subprocess.run([exe, "-f", str(COMPOSE), "config"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    # docker-compose itself depends on PyYAML, so the system python that runs it can parse its output.
+    head = Path(exe).read_text(errors="replace").splitlines()[0]
+    py = head[2:].strip() if head.startswith("#!") else "python3"
+    parsed = subprocess.run([py, "-c", "import json, sys, yaml; print(json.dumps(yaml.safe_load(sys.stdin)))"],
+                            input=res.stdout, capture_output=True, text=True, timeout=60)
+    if parsed.returncode != 0:
+        pytest.skip(f"no YAML parser next to docker-compose ({py})")
+    return json.loads(parsed.stdout)
+
+
+def test_compose_file_validates_and_has_the_chain():
+    cfg = _compose_config()
+    s = cfg["services"]
+    assert {"router", "model", "sim", "robot0", "robot1", "robot2"} <= set(s)
+    assert s["router"]["image"].startswith("eclipse/zenoh")
+    for name in ("sim", "robot0", "robot1", "robot2"):
+        assert s[name]["environment"]["FOVGUARD_CONNECT"] == "tcp/router:7447"
+        assert s[name]["depends_on"]["model"]["condition"] == "service_completed_successfully"
+        assert any(v.startswith("models") or "/models" in str(v) for v in map(str, s[name]["volumes"]))
+    assert (ROOT / s["sim"]["build"]["dockerfile"]).exists()
+    res = subprocess.run(["sh", "-n", "-c", s["model"]["command"][0]], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr  # the one-shot model service's shell command parses
+
+
+def _port():
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        return sk.getsockname()[1]
+
+
+def test_each_service_command_starts_and_connects_through_a_router(tmp_path):
+    cfg = _compose_config()
+    port = _port()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    router = zenoh.open(conf)  # stands in for the eclipse/zenoh router container
+    model = ROOT / "models" / "oval.pt"
+    procs = {}
+    try:
+        for name in ("robot0", "robot1", "robot2", "sim"):
+            svc = cfg["services"][name]
+            argv = [str(a) for a in svc["command"]]
+            argv = [str(tmp_path / Path(a).name) if a.startswith("/runs/") else a for a in argv]
+            if "/models/oval.pt" in argv:
+                if model.exists():
+                    argv = [str(model) if a == "/models/oval.pt" else a for a in argv]
+                else:  # stated substitution: no trained model in this checkout yet
+                    i = argv.index("--model")
+                    del argv[i:i + 2]
+                    argv[argv.index("learned")] = "oracle"
+            if name == "sim":
+                argv += ["--duration", "2", "--set", "camera.width_px=160", "--set", "camera.height_px=120"]
+            else:
+                argv += ["--set", "camera.width_px=160", "--set", "camera.height_px=120"]
+            env = dict(os.environ, **{k: str(v) for k, v in svc["environment"].items()})
+            env["FOVGUARD_CONNECT"] = f"tcp/127.0.0.1:{port}"  # the router's host name, resolved locally
+            env["FOVGUARD_RUN"] = f"compose{os.getpid()}"
+            procs[name] = subprocess.Popen([sys.executable, "-m", "deploy.cli", *argv], env=env, cwd=ROOT,
+                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        outs = {n: p.communicate(timeout=240) for n, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+        router.close()
+    for n, p in procs.items():
+        assert p.returncode == 0, (n, outs[n][1][-1500:])
+    sim = json.loads(outs["sim"][0].strip().splitlines()[-1])
+    assert sim["ticks"] == 60 and sim["lockstep_timeouts"] == 0
+    for n in ("robot0", "robot1", "robot2"):
+        res = json.loads(outs[n][0].strip().splitlines()[-1])
+        assert res["steps"] >= 55, (n, res)  # it received the sim's ticks through the router and answered
