@@ -4,8 +4,10 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= runs/demo
+DATA   := data/oval-train
+MODEL  := models/oval.pt
 
-.PHONY: demo test test-all bench system-deps clean
+.PHONY: demo kinematic test test-all bench system-deps clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -34,9 +36,24 @@ test: $(STAMP) system-deps
 test-all: $(STAMP) system-deps
 	$(BIN)/pytest -q -m ''
 
-demo: $(STAMP)
-	$(BIN)/fovguard kinematic --robots 3 --compare --out $(OUT)
-	@echo "demo outputs: $(OUT)/metrics.json and $(OUT)/pairs.png"
+# The bearing MLP: 28,000 oval-track images (the paper's training set size), then training.
+# Both are made only when missing and reused afterwards.
+$(DATA)/meta.json: | $(STAMP)
+	$(BIN)/fovguard dataset --env oval --n 28000 --split train --seed 0 --out $(DATA) --force
+
+$(MODEL): | $(DATA)/meta.json
+	$(BIN)/fovguard train --data $(DATA) --out $(MODEL)
+
+# The three-robot chain: simulator + three robot processes over Zenoh, learned estimators, CBF,
+# lockstep clock (reproducible whatever the machine's load).
+demo: $(STAMP) $(MODEL)
+	$(BIN)/fovguard launch --robots 3 --env oval --controller cbf --estimator learned \
+	  --model $(MODEL) --duration 60 --lockstep --out $(OUT)
+	@echo "demo outputs: $(OUT)/metrics.json, $(OUT)/pairs.png, $(OUT)/run.rrd (open with: $(BIN)/rerun $(OUT)/run.rrd)"
+
+kinematic: $(STAMP)
+	$(BIN)/fovguard kinematic --robots 3 --compare --out runs/kinematic
+	@echo "outputs: runs/kinematic/metrics.json and runs/kinematic/pairs.png"
 
 bench: $(STAMP)
 	$(BIN)/fovguard bench qp

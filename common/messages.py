@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Callable, ClassVar, TypeVar
 
 import msgpack
@@ -116,21 +116,24 @@ class Message:
     KIND: ClassVar[str]
     SCHEMA: ClassVar[dict[str, Callable[[Any], Any]]]
     BLOBS: ClassVar[tuple[str, ...]] = ()  # large byte fields carried after the msgpack header
+    _NAMES: ClassVar[frozenset[str]] = frozenset()
 
     def validate(self) -> None:
         """Extra checks across fields (sizes); raise DecodeError."""
 
+    def __init_subclass__(cls, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        cls._NAMES = frozenset(cls.SCHEMA)
+
     def encode(self) -> bytes:
         body: dict = {"_v": SCHEMA_VERSION, "_k": self.KIND}
-        blobs = []
-        for f in fields(self):  # type: ignore[arg-type]
-            v = getattr(self, f.name)
-            if f.name in self.BLOBS:
-                blobs.append(v)
-                continue
-            body[f.name] = list(v) if isinstance(v, tuple) else v
-        if blobs:
-            body["_b"] = [len(b) for b in blobs]
+        if not self.BLOBS:
+            body.update(self.__dict__)  # tuples pack as msgpack arrays
+            head = msgpack.packb(body, use_bin_type=True)
+            return _HEAD.pack(len(head)) + head
+        blobs = [self.__dict__[name] for name in self.BLOBS]
+        body.update((k, v) for k, v in self.__dict__.items() if k not in self.BLOBS)
+        body["_b"] = [len(b) for b in blobs]
         head = msgpack.packb(body, use_bin_type=True)
         return b"".join([_HEAD.pack(len(head)), head, *blobs])
 
@@ -165,16 +168,17 @@ class Message:
         for name, n in zip(cls.BLOBS, sizes):
             body[name] = view[off:off + n].toreadonly()
             off += n
-        names = set(cls.SCHEMA)
-        keys = set(body) - {"_v", "_k"}
-        if keys != names:
+        names = cls._NAMES
+        if len(body) != len(names) + 2 or not names <= body.keys():
+            keys = set(body) - {"_v", "_k"}
             missing, extra = sorted(names - keys), sorted(str(k) for k in keys - names)
             raise DecodeError(f"{cls.KIND}: missing {missing} extra {extra}")
         try:
             values = {name: check(body[name]) for name, check in cls.SCHEMA.items()}
         except DecodeError as err:
             raise DecodeError(f"{cls.KIND}: {err}") from None
-        msg = cls(**values)  # type: ignore[call-arg]
+        msg = object.__new__(cls)  # every field validated above; skip the frozen __init__
+        msg.__dict__.update(values)
         msg.validate()
         return msg
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = 1
+SPLITS = ("train", "test")
 _FIELDS = ("phi", "L", "alpha")
 
 

@@ -2,7 +2,7 @@
 
 Sampling (world frame, metres, radians):
 - follower: 75 % near the route (any arc length, lateral offset within the drivable band),
-  25 % anywhere on the world's ground; heading along the route +-0.6 rad (either direction)
+  25 % anywhere in the inner 80 % of the world's ground square; heading along the route +-0.6 rad (either direction)
   half of the time, uniform otherwise; never inside scenery.
 - target class: exactly balanced over the n + 1 classes (the chunk's running index mod n + 1).
   In-view class k: phi uniform in interval k, L in [D_min, D_max] (65 % in [D_min, 4 m]).
@@ -15,7 +15,9 @@ least sim.world.min_visible_px pixels in the segmentation mask; a hidden leader 
 class n whatever its target was, and the meta records why each not-in-view image is one.
 
 Images are rendered at cfg.camera.mlp_width_px x mlp_height_px (the resolution robots feed the
-MLP at run time) and passed through common.image.to_model_input before storage.
+MLP at run time) and passed through common.image.to_model_input before storage. Chunk k draws
+from SeedSequence(seed, spawn_key=(split index, k)), so a dataset depends only on (env, split,
+seed, n, config), not on the number of workers, and train and test never share a stream.
 """
 
 from __future__ import annotations
@@ -34,11 +36,10 @@ from common.config import FovguardConfig
 from common.geometry import Pose, front_point, pair_state, wrap_angle
 from common.image import to_model_input
 from common.labels import BearingClasses
-from common.shards import write_meta, write_shard
+from common.shards import SPLITS, write_meta, write_shard
 from sim.world import World, min_visible_px
 from sim.worlds.scene import WorldSpec, route_frame
 
-SPLITS = ("train", "test")
 CHUNK = 250  # images per shard
 NEAR_SHARE = 0.65  # share of in-range distances in [D_min, NEAR_MAX_M]
 NEAR_MAX_M = 4.0

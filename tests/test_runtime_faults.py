@@ -6,7 +6,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import numpy as np
 from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
+from deploy.recording import verify
 
 SHORT = """
 [camera]
@@ -37,12 +37,12 @@ def _port():
         return s.getsockname()[1]
 
 
-def _launch(tmp_path: Path, run: str, port: int, duration: float) -> subprocess.Popen:
+def _launch(tmp_path: Path, run: str, port: int, duration: float, rrd: bool = False) -> subprocess.Popen:
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
     cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--controller", "cbf", "--estimator", "oracle",
            "--duration", str(duration), "--lockstep", "--config", str(cfg), "--run", run, "--port", str(port),
-           "--no-rrd", "--out", str(tmp_path / "out")]
+           *([] if rrd else ["--no-rrd"]), "--out", str(tmp_path / "out")]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -123,7 +123,7 @@ def _pid_of(run: str, robot: int) -> int:
 
 def test_a_killed_robot_does_not_take_the_others_down_and_its_follower_stops(tmp_path):
     run, port = f"kill{os.getpid()}", _port()
-    proc = _launch(tmp_path, run, port, 10.0)
+    proc = _launch(tmp_path, run, port, 10.0, rrd=True)
     bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "watcher", timeout_s=30)
     try:
         ticks = _watch_clock(bus)
@@ -135,9 +135,9 @@ def test_a_killed_robot_does_not_take_the_others_down_and_its_follower_stops(tmp
         bus.close()
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, out[-2000:]
+    assert proc.returncode == 1, out[-2000:]  # a process died: the run is reported, but not as completed
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert m["exit_codes"]["robot/1"] == -signal.SIGKILL
+    assert not m["completed"] and m["exit_codes"]["robot/1"] == -signal.SIGKILL
     assert m["exit_codes"]["sim"] == 0 and m["exit_codes"]["robot/0"] == 0 and m["exit_codes"]["robot/2"] == 0
     rec = np.load(tmp_path / "out" / "record.npz")
     t, poses, modes = rec["t"], rec["poses"], rec["mode"]
@@ -149,6 +149,7 @@ def test_a_killed_robot_does_not_take_the_others_down_and_its_follower_stops(tmp
     assert moved[2] < 0.01  # its follower stopped
     assert modes[-1, 1] == "stale_stop"  # ... because its leader's state went stale
     assert m["pairs"][1]["fov_violation_steps"] == 0  # and stopped safely: robot 1 stays in view
+    assert verify(tmp_path / "out" / "run.rrd")  # the survivors' and the dead robot's streams, merged
 
 
 def _processes_of(run: str) -> list[int]:

@@ -63,12 +63,12 @@ class Augmenter:
     """Random composition of the paper's transforms; probabilities per transform."""
 
     classes: BearingClasses
-    p_hsv: float = 0.5
+    p_hsv: float = 0.4
     p_flip: float = 0.5
-    p_gauss: float = 0.15
-    p_hblur: float = 0.15
-    p_vblur: float = 0.15
-    p_swap: float = 0.1
+    p_gauss: float = 0.1
+    p_hblur: float = 0.1
+    p_vblur: float = 0.1
+    p_swap: float = 0.05
 
     def __call__(self, img: np.ndarray, label: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         """Augmented copy of img and its (possibly mirrored) label."""

@@ -28,12 +28,12 @@ from common.labels import BearingClasses
 
 @dataclass(frozen=True)
 class TrainOptions:
-    epochs: int = 8
+    epochs: int = 10
     seed: int = 0
     batch_size: int = 128
     lr: float = 1e-3
     weight_decay: float = 1e-4
-    val_frac: float = 0.1
+    val_frac: float = 0.05
     threads: int = 2
     limit: int | None = None  # use at most this many images of the dataset
     progress: bool = True

@@ -15,9 +15,6 @@ import argparse
 import time
 
 import numpy as np
-import osqp
-import cvxpy as cp
-from scipy import sparse
 
 from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows
 from agents.control.formation import FormationController
@@ -48,6 +45,10 @@ def _stats(us: list[float]) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
+    import cvxpy as cp
+    import osqp
+    from scipy import sparse
+
     cfg = FovguardConfig()
     safe = SafeSet.from_config(cfg.camera, cfg.cbf)
     filt = CBFFilter(safe, cfg.cbf, cfg.actuator, cfg.controller)

@@ -21,8 +21,6 @@ import numpy as np
 from common.config import load_config
 from common.geometry import Pose
 from deploy.cli import UsageError
-from sim.dataset import generate
-from sim.world import World
 from sim.worlds import ENVS
 
 HELP = "frames/s of one camera at 88x88 and native resolution, and labelled dataset images/s"
@@ -38,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _frame_rates(env: str, cfg, frames: int, sizes: dict[str, tuple[int, int]]) -> dict[str, float]:
+    from sim.world import World
+
     rates: dict[str, list[float]] = {k: [] for k in sizes}
     with World(env, cfg, 2) as world:
         route, d = world.route, cfg.controller.d_m
@@ -55,6 +55,8 @@ def _frame_rates(env: str, cfg, frames: int, sizes: dict[str, tuple[int, int]]) 
 
 
 def run(args: argparse.Namespace) -> dict:
+    from sim.dataset import generate
+
     if args.frames < 1 or args.dataset_n < 0:
         raise UsageError("--frames must be >= 1 and --dataset-n >= 0")
     cfg = load_config(args.config)

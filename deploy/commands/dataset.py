@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from common.config import load_config
+from common.shards import SPLITS
 from deploy.cli import UsageError
-from sim.dataset import SPLITS, generate
 from sim.worlds import ENVS
 
 NAME = "dataset"
@@ -30,6 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def write_preview(out: Path, meta: dict, cols: int = 8, rows: int = 4) -> Path:
     """PNG contact sheet of the first shard's images, each captioned with its label."""
+    import cv2
+
     with np.load(out / meta["shards"][0]) as z:
         images, labels = z["images"][: cols * rows], z["labels"][: cols * rows]
     s, cap = images.shape[1] * 2, 16
@@ -47,6 +48,8 @@ def write_preview(out: Path, meta: dict, cols: int = 8, rows: int = 4) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sim.dataset import generate
+
     if args.n < 1:
         raise UsageError(f"--n must be at least 1, got {args.n}")
     if args.seed < 0:

@@ -14,8 +14,6 @@ from common.config import load_config
 from common.image import to_model_input
 from common.labels import BearingClasses
 from deploy.cli import UsageError
-from sim.truth import frame_truth
-from sim.world import World
 from sim.worlds import ENVS
 
 NAME = "snapshot"
@@ -36,6 +34,9 @@ def _caption(img: np.ndarray, text: str) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sim.truth import frame_truth
+    from sim.world import World
+
     if args.robots < 2:
         raise UsageError(f"--robots must be at least 2 (a leader and a follower), got {args.robots}")
     cfg = load_config(args.config)

@@ -4,18 +4,21 @@ leader's route. `oval` is the training world (daylight race track), `outdoor` th
 
 from __future__ import annotations
 
-from typing import Callable
+import importlib
+from typing import TYPE_CHECKING
 
 from common.config import FovguardConfig
-from sim.worlds import oval, outdoor
-from sim.worlds.scene import Builder, WorldSpec
 
-BUILDERS: dict[str, Callable[[Builder, FovguardConfig], WorldSpec]] = {"oval": oval.build, "outdoor": outdoor.build}
-ENVS: tuple[str, ...] = tuple(BUILDERS)
+if TYPE_CHECKING:
+    from sim.worlds.scene import Builder, WorldSpec
+
+ENVS: tuple[str, ...] = ("oval", "outdoor")  # each a module sim/worlds/<name>.py with build(builder, cfg)
 
 
-def build_world(env: str, builder: Builder, cfg: FovguardConfig) -> WorldSpec:
-    """Add world `env`'s scenery to the builder's client; ValueError for an unknown name."""
-    if env not in BUILDERS:
+def build_world(env: str, builder: "Builder", cfg: FovguardConfig) -> "WorldSpec":
+    """Add world `env`'s scenery to the builder's client; ValueError for an unknown name.
+
+    The world modules (and pybullet) are imported here, so that naming the worlds is cheap."""
+    if env not in ENVS:
         raise ValueError(f"unknown world {env!r}; choose one of {', '.join(ENVS)}")
-    return BUILDERS[env](builder, cfg)
+    return importlib.import_module(f"sim.worlds.{env}").build(builder, cfg)
