@@ -114,10 +114,12 @@ class PinholeCamera:
         fx, fy = front_point(pose, self.d)
         return fx, fy, self.cfg.mount_height_m
 
-    def view_matrix(self, pose: Pose) -> tuple[float, ...]:
-        eye = self.optical_centre(pose)
-        target = (eye[0] + math.cos(pose.theta), eye[1] + math.sin(pose.theta), eye[2])
-        return p.computeViewMatrix(eye, target, (0.0, 0.0, 1.0))
+    def view_matrix(self, pose: Pose, shift_m: float = 0.0) -> tuple[float, ...]:
+        """pybullet view matrix; shift_m [m] moves the eye along the optical axis (sim.plane_guard)."""
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        ox, oy, oz = self.optical_centre(pose)
+        eye = (ox + shift_m * c, oy + shift_m * s, oz)
+        return p.computeViewMatrix(eye, (eye[0] + c, eye[1] + s, oz), (0.0, 0.0, 1.0))
 
     def column_of_bearing(self, phi: float) -> float:
         """Continuous column coordinate (pixel k spans [k, k+1)) of bearing phi [rad], positive left."""
@@ -157,12 +159,16 @@ class PinholeCamera:
             np.copyto(depth[:h0], np.float32(np.inf), where=empty[:h0])
 
     def render(self, client: int, pose: Pose, light: Lighting, backdrop: Backdrop,
-               rng: np.random.Generator | None = None) -> RawImage:
-        """Render RGB, depth and segmentation (-1 = ground or sky) from the camera of a robot at `pose`."""
+               rng: np.random.Generator | None = None, shift_m: float = 0.0) -> RawImage:
+        """Render RGB, depth and segmentation (-1 = ground or sky) from the camera of a robot at `pose`.
+
+        shift_m [m]: rasterise from the optical centre moved this far along the optical axis (to
+        keep faces out of the camera plane, sim.plane_guard); depths stay measured from the true
+        optical centre."""
         _, _, rgba, buf, seg = p.getCameraImage(
             self.width,
             self.height,
-            self.view_matrix(pose),
+            self.view_matrix(pose, shift_m),
             self.projection,
             lightDirection=light.direction,
             lightColor=light.colour,
@@ -175,6 +181,8 @@ class PinholeCamera:
         )
         rgba = np.array(rgba, np.uint8).reshape(self.height, self.width, 4)  # own writable copy
         depth = self.linearise(np.asarray(buf, np.float32).reshape(self.height, self.width))
+        if shift_m:
+            depth += np.float32(shift_m)
         seg = np.asarray(seg, np.int32).reshape(self.height, self.width)
         empty = seg < 0
         if empty.any():

@@ -14,9 +14,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import pybullet as p
 
 from common.geometry import Pose
+from sim.plane_guard import box_faces
 
 LENGTH_M = 0.20
 WIDTH_M = 0.235
@@ -71,6 +73,9 @@ LIGHTS: tuple[Part, ...] = tuple(
     for sy in (1, -1)
 )
 ALL_PARTS: tuple[Part, ...] = PARTS + LIGHTS
+# Ground segments of the box parts' vertical faces, body frame [m] (for sim.plane_guard).
+FACES_BODY: np.ndarray = np.concatenate(
+    [box_faces(pt.centre[:2], pt.size[:2], 0.0) for pt in ALL_PARTS if pt.kind == "box"])
 
 
 def build_robot(client: int) -> int:
@@ -96,9 +101,23 @@ def build_robot(client: int) -> int:
     return body
 
 
-def hide(client: int, body: int) -> None:
-    """Move a robot body far below the ground, out of every view."""
-    p.resetBasePositionAndOrientation(body, [0.0, 0.0, -1000.0], [0.0, 0.0, 0.0, 1.0], physicsClientId=client)
+def faces_at(poses: list[Pose]) -> np.ndarray:
+    """(N, 2, 2) world-frame ground segments [m] of the vertical faces of robots at `poses`."""
+    out = []
+    for ps in poses:
+        c, s = math.cos(ps.theta), math.sin(ps.theta)
+        out.append(FACES_BODY @ np.array([[c, s], [-s, c]]) + np.array([ps.x, ps.y]))
+    return np.concatenate(out) if out else np.zeros((0, 2, 2))
+
+
+def hide(client: int, body: int, pose: Pose, behind_m: float = 20.0) -> None:
+    """Move a robot body out of the view of a camera looking along pose.theta from near pose:
+    behind_m metres straight behind it, where every vertex of the body is behind the camera
+    plane and the renderer discards the whole body."""
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    q = p.getQuaternionFromEuler([0.0, 0.0, pose.theta])
+    p.resetBasePositionAndOrientation(body, [pose.x - behind_m * c, pose.y - behind_m * s, 0.0], q,
+                                      physicsClientId=client)
 
 
 def place(client: int, body: int, pose: Pose) -> None:

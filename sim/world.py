@@ -19,8 +19,9 @@ import pybullet as p
 
 from common.config import FovguardConfig
 from common.geometry import Pose
+from sim import plane_guard
 from sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
-from sim.robot import build_robot, hide, place
+from sim.robot import build_robot, faces_at, hide, place
 from sim.scenario import OvalRoute, initial_chain
 from sim.unicycle import clip_command, integrate_unicycle
 from sim.worlds import build_world
@@ -88,6 +89,8 @@ class World:
             raise
         self.env = env
         self.route: OvalRoute = self.spec.route
+        self._static_faces = self._builder.vertical_faces()  # for sim.plane_guard
+        self.plane_shifts = 0  # renders whose eye sim.plane_guard moved off a face's plane
         ground = lit_texture(self._builder, self.spec.ground, self.spec.light)
         self.backdrop = Backdrop(ground=ground, extent_m=self.spec.extent_m, sky=self.spec.sky)
         self.width = width or cfg.camera.width_px
@@ -152,12 +155,17 @@ class World:
         """RGB, depth and segmentation mask of robot i's camera (truth: the mask is not a sensor)."""
         self._check(i)
         cam = self.camera_at(width or self.width, height or self.height)
-        # The camera sits on the robot's own front face; that face lies on the camera plane
-        # (w = 0), where the tiny renderer divides by zero and can loop for ever. The body is
-        # behind the camera and never in its image, so it is taken out while rendering.
-        hide(self.client, self.bodies[i])
+        pose = self._poses[i]
+        # A face in the camera plane makes the tiny renderer loop for ever (sim.plane_guard):
+        # the robot's own body (its front face holds the camera) is moved behind the camera
+        # while rendering, and the eye is moved off the plane of any other face lying in it.
+        faces = np.concatenate([self._static_faces, faces_at(self._poses[:i] + self._poses[i + 1:])])
+        ox, oy, _ = cam.optical_centre(pose)
+        shift = plane_guard.eye_shift(faces, (ox, oy), pose.theta)
+        self.plane_shifts += int(shift != 0.0)
+        hide(self.client, self.bodies[i], pose)
         try:
-            raw = cam.render(self.client, self._poses[i], self.spec.light, self.backdrop, self.rng if noise else None)
+            raw = cam.render(self.client, pose, self.spec.light, self.backdrop, self.rng if noise else None, shift)
         finally:
             place(self.client, self.bodies[i], self._poses[i])
         self._last[i] = raw

@@ -17,14 +17,16 @@ import numpy as np
 from common.labels import BearingClasses
 
 
-def hsv_jitter(img: np.ndarray, rng: np.random.Generator, hue: int = 10, sat: float = 0.3, val: float = 0.3) -> np.ndarray:
-    """Shift hue by up to +-hue (OpenCV units, 180 = full turn; never 0) and scale saturation
-    and value by factors in [1 - sat, 1 + sat] and [1 - val, 1 + val]."""
+def hsv_jitter(img: np.ndarray, rng: np.random.Generator, hue: int = 10, sat: float = 0.3,
+               val: tuple[float, float] = (0.25, 1.4)) -> np.ndarray:
+    """Shift hue by up to +-hue (OpenCV units, 180 = full turn; never 0), scale saturation by a
+    factor in [1 - sat, 1 + sat] and value by a log-uniform factor in `val` (down to a quarter
+    of the brightness: dim and night scenes)."""
     hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV).astype(np.int16)
     dh = int(rng.integers(1, hue + 1)) * int(rng.choice((-1, 1)))
     hsv[..., 0] = (hsv[..., 0] + dh) % 180
     hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(1.0 - sat, 1.0 + sat), 0, 255)
-    hsv[..., 2] = np.clip(hsv[..., 2] * rng.uniform(1.0 - val, 1.0 + val), 0, 255)
+    hsv[..., 2] = np.clip(hsv[..., 2] * np.exp(rng.uniform(np.log(val[0]), np.log(val[1]))), 0, 255)
     return cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)
 
 
@@ -63,7 +65,7 @@ class Augmenter:
     """Random composition of the paper's transforms; probabilities per transform."""
 
     classes: BearingClasses
-    p_hsv: float = 0.4
+    p_hsv: float = 0.6
     p_flip: float = 0.5
     p_gauss: float = 0.1
     p_hblur: float = 0.1

@@ -8,7 +8,9 @@ positive to the left.
 Double box: a CSRT tracker on the RGB frame gives the outer box; the inner box has half its
 width and height and the same centre. Its valid depth pixels are turned into ranges, sigma
 clipped (median centre, standard deviation, `sigma_clip` std, up to `sigma_iters` passes,
-which removes the background and ground seen past the leader's edges) and averaged.
+which removes the background seen past the leader's edges) and averaged. Pixels whose
+point lies on the ground (height from depth and row below ground_clearance_m) are dropped
+before clipping: a box that lags a receding leader would otherwise average the ground.
 Corrections from the depth image to L:
   1. depth is z along the optical axis; the horizontal range of the point seen at column u
      is z * sqrt(1 + ((W/2 - u) / f)^2) (the camera is level, so the row does not enter);
@@ -91,7 +93,10 @@ def box_range(depth: np.ndarray, box: Box, cam: Intrinsics, pc: PerceptionConfig
         return math.nan, 0
     z = depth[y0:y1, x0:x1]
     lateral = (cam.width / 2.0 - (np.arange(x0, x1) + 0.5)) / cam.f
-    r = (z * np.sqrt(1.0 + lateral**2)[None, :])[np.isfinite(z)]
+    rows = (np.arange(y0, y1) + 0.5 - cam.height / 2.0)[:, None]
+    with np.errstate(invalid="ignore"):
+        above_ground = cam.mount_height_m - rows * z / cam.f > pc.ground_clearance_m
+    r = (z * np.sqrt(1.0 + lateral**2)[None, :])[np.isfinite(z) & above_ground]
     if len(r) < pc.min_depth_px:
         return math.nan, int(len(r))
     mean, kept = sigma_clipped_mean(r.astype(np.float64), pc.sigma_clip, pc.sigma_iters)
@@ -104,8 +109,8 @@ def _size_fits(box: Box, range_m: float, cam: Intrinsics, pc: PerceptionConfig) 
     """Does the box's pixel size fit a robot seen at range_m (loose bounds: partial views, turns)?"""
     w, h = box[2] - box[0], box[3] - box[1]
     z = max(range_m, 1e-3)
-    w_lo, w_hi = 0.4 * cam.f * 0.7 * pc.leader_width_m / z, 2.0 * cam.f * 1.6 * pc.leader_width_m / z
-    h_lo, h_hi = 0.4 * cam.f * pc.leader_height_m / z, 2.0 * cam.f * pc.leader_height_m / z
+    w_lo, w_hi = 0.5 * cam.f * 0.7 * pc.leader_width_m / z, 1.6 * cam.f * 1.6 * pc.leader_width_m / z
+    h_lo, h_hi = 0.5 * cam.f * pc.leader_height_m / z, 1.6 * cam.f * pc.leader_height_m / z
     return w_lo - 2 <= w <= w_hi + 3 and h_lo - 2 <= h <= h_hi + 3
 
 

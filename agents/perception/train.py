@@ -21,7 +21,7 @@ from tqdm import tqdm
 from agents.perception.augment import Augmenter
 from agents.perception.datasets import AugmentedImages, collate, dataset_settings, split_indices
 from agents.perception.mlp import BearingMLP, to_tensor
-from agents.perception.model_io import save_model
+from agents.perception.model_io import load_model, save_model
 from common import shards
 from common.labels import BearingClasses
 
@@ -36,6 +36,7 @@ class TrainOptions:
     val_frac: float = 0.05
     threads: int = 2
     limit: int | None = None  # use at most this many images of the dataset
+    init: str | None = None  # start from this model file's weights (fine-tuning) instead of random ones
     progress: bool = True
 
 
@@ -80,6 +81,8 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
     try:
         torch.manual_seed(opts.seed)
         model = BearingMLP(settings["image_size"], classes.n_outputs)
+        if opts.init is not None:
+            model.load_state_dict(load_model(opts.init, settings)[0].state_dict())
         items = AugmentedImages(data.images, data.labels, train_idx, Augmenter(classes), opts.seed)
         loader = DataLoader(items, batch_size=opts.batch_size, shuffle=True, collate_fn=collate,
                             generator=torch.Generator().manual_seed(opts.seed), drop_last=len(items) > opts.batch_size)
@@ -107,7 +110,7 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
                 tqdm.write(f"epoch {epoch + 1}: train loss {total / max(n, 1):.4f}  val accuracy {acc:.4f}  val loss {vloss:.4f}")
             if (acc, -vloss) > (best["val_accuracy"], -best["val_loss"]):
                 best = {"val_accuracy": acc, "val_loss": vloss, "epoch": epoch + 1}
-                info = {"seed": opts.seed, "epochs": opts.epochs, "best_epoch": epoch + 1, "val_accuracy": acc,
+                info = {"seed": opts.seed, "epochs": opts.epochs, "init": opts.init, "best_epoch": epoch + 1, "val_accuracy": acc,
                         "val_loss": vloss, "n_train": len(train_idx), "n_val": len(val_idx),
                         "data": str(data_dir), "env": meta.get("env")}
                 save_model(out, model, settings, info)

@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (one-cycle)")
     p.add_argument("--threads", type=int, default=2, help="torch threads while training")
     p.add_argument("--limit", type=int, default=None, help="use at most this many images")
+    p.add_argument("--init", default=None, help="fine-tune: start from this model file's weights")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     if args.limit is not None and args.limit < 2:
         raise UsageError("--limit must be at least 2")
     opts = TrainOptions(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
-                        threads=args.threads, limit=args.limit)
+                        threads=args.threads, limit=args.limit, init=args.init)
     try:
         summary = train(args.data, args.out, opts)
     except (FileNotFoundError, ValueError) as err:

@@ -17,6 +17,7 @@ import numpy as np
 import pybullet as p
 
 from sim.camera import Lighting
+from sim.plane_guard import box_faces
 from sim.scenario import OvalRoute
 
 
@@ -55,12 +56,20 @@ class WorldSpec:
 
 
 class Builder:
-    """Adds static scenery to one pybullet client; textures go to a private temporary folder."""
+    """Adds static scenery to one pybullet client; textures go to a private temporary folder.
+
+    Records the ground segments of every vertical planar face it builds (box sides, gable ends)
+    for sim.plane_guard: `vertical_faces()`."""
 
     def __init__(self, client: int) -> None:
         self.client = client
         self._tmp = tempfile.TemporaryDirectory(prefix="fovguard-tex-")
         self._n_tex = 0
+        self._faces: list[np.ndarray] = []
+
+    def vertical_faces(self) -> np.ndarray:
+        """(N, 2, 2) ground segments [m, world frame] of the vertical faces built so far."""
+        return np.concatenate(self._faces) if self._faces else np.zeros((0, 2, 2))
 
     def close(self) -> None:
         self._tmp.cleanup()
@@ -98,6 +107,7 @@ class Builder:
 
     def boxes(self, items: list[tuple[tuple, tuple, float]], rgba: tuple, texture: int | None = None) -> int:
         """One body made of boxes: items are (centre xyz, half extents, yaw)."""
+        self._faces += [box_faces(c[:2], h[:2], yaw) for c, h, yaw in items]
         return self._array([p.GEOM_BOX] * len(items), items, rgba, texture)
 
     def cylinders(self, items: list[tuple[tuple, float, float]], rgba: tuple) -> int:
@@ -144,6 +154,7 @@ class Builder:
         normals = [n1] * 4 + [n2] * 4 + [[-c, -s, 0.0]] * 3 + [[c, s, 0.0]] * 3
         idx = [0, 1, 2, 0, 2, 3, 4, 6, 5, 4, 7, 6, 8, 9, 10, 11, 12, 13]
         uvs = [[0.0, 0.0]] * len(verts)
+        self._faces.append(np.array([[A[:2], D[:2]], [B[:2], C[:2]]], float))  # gable ends
         return self.mesh(verts, idx, uvs, normals, None, rgba)
 
 
