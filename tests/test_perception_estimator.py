@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from agents.perception.drive import DriveSpec, drive, drive_scores
-from agents.perception.estimator import LearnedEstimator, PerceptionEstimate
+from agents.perception.estimate import PerceptionEstimate
+from agents.perception.estimator import LearnedEstimator
 from agents.perception.mlp import BearingMLP
 from agents.perception.model_io import ModelError, save_model, settings_from_config
 from agents.perception.train import TrainOptions, train

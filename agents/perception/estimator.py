@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -26,23 +25,11 @@ import torch
 
 from agents.perception.bearing import BearingEstimator
 from agents.perception.distance import DistanceEstimator
+from agents.perception.estimate import PerceptionEstimate
 from agents.perception.model_io import load_model, settings_from_config
 from agents.perception.temporal import TemporalFilter
 from common.config import FovguardConfig
 from common.labels import BearingClasses
-
-
-@dataclass
-class PerceptionEstimate:
-    phi: float  # filtered bearing [rad]; NaN until the first detection
-    L: float  # filtered distance [m] (front point -> leader centre); NaN until the first fix
-    phi_raw: float  # this frame's MLP class centre, NaN when not in view
-    L_raw: float  # this frame's double-box estimate, NaN when lost
-    in_view: bool  # this frame measured the leader (bearing class != not-in-view and a valid L)
-    confidence: float  # softmax probability of the chosen class
-    box: tuple[int, int, int, int] | None  # tracker outer box (x0, y0, x1, y1) in frame pixels
-    status: str  # 'ok', 'reinit', 'not_in_view', 'track_lost', 'no_detection', 'no_depth', 'bad_frame'
-    timings_ms: dict = field(default_factory=dict)  # {'mlp', 'tracker', 'depth', 'total'}
 
 
 class LearnedEstimator:
