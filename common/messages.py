@@ -127,12 +127,13 @@ class Message:
 
     def encode(self) -> bytes:
         body: dict = {"_v": SCHEMA_VERSION, "_k": self.KIND}
+        fields = {k: v for k, v in self.__dict__.items() if k in self._NAMES}  # not caches such as _wire
         if not self.BLOBS:
-            body.update(self.__dict__)  # tuples pack as msgpack arrays
+            body.update(fields)  # tuples pack as msgpack arrays
             head = msgpack.packb(body, use_bin_type=True)
             return _HEAD.pack(len(head)) + head
         blobs = [self.__dict__[name] for name in self.BLOBS]
-        body.update((k, v) for k, v in self.__dict__.items() if k not in self.BLOBS)
+        body.update((k, v) for k, v in fields.items() if k not in self.BLOBS)
         body["_b"] = [len(b) for b in blobs]
         head = msgpack.packb(body, use_bin_type=True)
         return b"".join([_HEAD.pack(len(head)), head, *blobs])
@@ -213,13 +214,35 @@ class Camera(Message):
 
     @classmethod
     def from_arrays(cls, robot: int, seq: int, stamp: float, rgb: np.ndarray, depth_m: np.ndarray) -> "Camera":
-        """Pack an HxWx3 uint8 frame and an HxW depth image [m] (NaN = no return)."""
+        """Pack an HxWx3 uint8 frame and an HxW depth image [m] (NaN = no return).
+
+        The wire payload is built here, once: the images are written straight into it (one
+        copy each, the depth converted to millimetres in place), and `encode` returns it."""
         h, w = depth_m.shape
         if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
             raise ValueError(f"rgb {rgb.shape} {rgb.dtype} does not match depth {depth_m.shape}")
-        mm = np.nan_to_num(np.asarray(depth_m, np.float64) * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
-        mm = np.clip(np.rint(mm), 0, 65535).astype("<u2")
-        return cls(robot, seq, float(stamp), w, h, np.ascontiguousarray(rgb).tobytes(), mm.tobytes())
+        n = h * w
+        head = msgpack.packb(
+            {"_v": SCHEMA_VERSION, "_k": cls.KIND, "robot": robot, "seq": seq, "stamp": float(stamp),
+             "width": w, "height": h, "_b": [3 * n, 2 * n]},
+            use_bin_type=True,
+        )
+        off = _HEAD.size + len(head)
+        wire = bytearray(off + 5 * n)
+        _HEAD.pack_into(wire, 0, len(head))
+        wire[_HEAD.size:off] = head
+        np.frombuffer(wire, np.uint8, 3 * n, off).reshape(h, w, 3)[...] = rgb
+        mm = np.frombuffer(wire, "<u2", n, off + 3 * n).reshape(h, w)
+        metres = np.nan_to_num(np.asarray(depth_m, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        mm[...] = np.clip(np.rint(metres * 1000.0), 0, 65535)
+        view = memoryview(wire)
+        msg = cls(robot, seq, float(stamp), w, h, view[off:off + 3 * n].toreadonly(), view[off + 3 * n:].toreadonly())
+        object.__setattr__(msg, "_wire", wire)
+        return msg
+
+    def encode(self) -> bytes | bytearray:
+        wire = self.__dict__.get("_wire")
+        return wire if wire is not None else super().encode()
 
     def rgb_array(self) -> np.ndarray:
         """(H, W, 3) uint8, read-only view of the payload."""

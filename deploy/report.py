@@ -199,10 +199,11 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     # 4: temporal filter on one rendered drive.
     from agents.perception.drive import filter_figure
 
-    drive = filter_figure(model, cfg, "oval", plan.drive_frames, out / "fig_filter.png")
+    drive = filter_figure(str(model), cfg, "oval", plan.drive_frames, str(out / "fig_filter.png"))
     md += ["## 4. Temporal filter", "", "![filter](fig_filter.png)", "",
            f"Bearing MAE on one rendered oval drive of {plan.drive_frames} frames: raw MLP "
-           f"{_fmt(drive['phi_raw_mae_deg'], 2)} deg, filtered {_fmt(drive['phi_filtered_mae_deg'], 2)} deg.", ""]
+           f"{_fmt(drive['phi_mae_raw_deg'], 2)} deg, filtered {_fmt(drive['phi_mae_filtered_deg'], 2)} deg "
+           f"(distance: raw {_fmt(drive['L_mae_raw_m'])} m, filtered {_fmt(drive['L_mae_filtered_m'])} m).", ""]
 
     # 5: leader-state drop and latency.
     drops, lats = plan.drops, plan.latencies_ms

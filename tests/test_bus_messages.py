@@ -123,3 +123,20 @@ def test_random_maps_never_raise_anything_but_decode_error(body):
     for cls in ALL_MESSAGES:
         with pytest.raises(DecodeError):
             cls.decode(_frame({**body, "_k": cls.KIND}))
+
+
+def test_camera_wire_built_by_from_arrays_matches_the_generic_encoding():
+    from common.messages import Camera, Message
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    depth = rng.uniform(0.6, 8.0, (12, 16)).astype(np.float32)
+    depth[0, :4] = np.nan
+    msg = Camera.from_arrays(2, 7, 1.25, rgb, depth)
+    generic = Message.encode(msg)  # the base class's encoder, field by field
+    a, b = Camera.decode(bytes(msg.encode())), Camera.decode(generic)
+    assert (a.robot, a.seq, a.stamp, a.width, a.height) == (b.robot, b.seq, b.stamp, b.width, b.height) == (2, 7, 1.25, 16, 12)
+    np.testing.assert_array_equal(a.rgb_array(), rgb)
+    np.testing.assert_array_equal(a.depth_array(), b.depth_array())
+    assert np.isnan(a.depth_array()[0, :4]).all()
+    np.testing.assert_allclose(a.depth_array()[1:], depth[1:], atol=0.0006)

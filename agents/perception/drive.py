@@ -143,10 +143,23 @@ def plot_drive(r: dict, cfg: FovguardConfig, title: str, path: str) -> None:
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
+def filter_figure(model: str, cfg: FovguardConfig, env: str, frames: int, png: str | None, seed: int = 0) -> dict:
+    """Drive the learned estimator through `frames` rendered frames of world `env`; scores, and
+    the filter figure at png when given."""
     from agents.perception.estimator import LearnedEstimator
     from sim.world import World
 
+    est = LearnedEstimator(model, cfg)
+    with World(env, cfg, 2, seed=seed) as world:
+        r = drive(world, est.estimate, DriveSpec(n_frames=frames, seed=seed), cfg)
+    s = drive_scores(r, cfg)
+    if png:
+        plot_drive(r, cfg, f"{env} world: filtered vs raw estimates "
+                   f"(phi MAE raw {s['phi_mae_raw_deg']:.2f} deg, filtered {s['phi_mae_filtered_deg']:.2f} deg)", png)
+    return {"env": env, **s}
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="score the learned estimator on a rendered drive")
     ap.add_argument("--model", required=True)
     ap.add_argument("--env", default="oval", choices=("oval", "outdoor"))
@@ -155,15 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--png", default=None)
     ap.add_argument("--config", default=None)
     args = ap.parse_args(argv)
-    cfg = load_config(args.config)
-    est = LearnedEstimator(args.model, cfg)
-    with World(args.env, cfg, 2, seed=args.seed) as world:
-        r = drive(world, est.estimate, DriveSpec(n_frames=args.frames, seed=args.seed), cfg)
-    s = drive_scores(r, cfg)
-    print(json.dumps({"env": args.env, **s}))
-    if args.png:
-        plot_drive(r, cfg, f"{args.env} world: filtered vs raw estimates "
-                   f"(phi MAE raw {s['phi_mae_raw_deg']:.2f} deg, filtered {s['phi_mae_filtered_deg']:.2f} deg)", args.png)
+    print(json.dumps(filter_figure(args.model, load_config(args.config), args.env, args.frames, args.png, args.seed)))
     return 0
 
 
