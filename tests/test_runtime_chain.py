@@ -35,7 +35,6 @@ def launch_cmd(out: Path, cfg: Path, controller: str, duration: float, *extra: s
             "--out", str(out), *extra]
 
 
-@pytest.mark.slow
 def test_lossy_chain_cbf_holds_the_fov_and_the_baseline_loses_it_in_stage_2(tmp_path):
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
