@@ -222,7 +222,7 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     _heatmap(err, drops, lats, "mean per-stage RMSE of L [m] (CBF, 2 robots)", ".3f", out / "fig_link_error.png", "Blues")
     md += ["## 5. Leader-state drop and latency (CBF, oval track, 2 robots)", "",
            "![violations](fig_link_violations.png) ![error](fig_link_error.png)", "",
-           "| drop | latency [ms] | FOV violation steps | mean RMSE L [m] | share of steps stopped for stale state |",
+           "| drop | latency [ms] | FOV violation steps | mean RMSE L [m] | share of steps without fresh leader state (stopping) |",
            "| --- | --- | --- | --- | --- |"]
     for i, p in enumerate(drops):
         for j, lat in enumerate(lats):

@@ -147,7 +147,8 @@ def test_a_killed_robot_does_not_take_the_others_down_and_its_follower_stops(tmp
     assert moved[0] > 0.4  # the leader keeps driving its route
     assert moved[1] < 1e-6  # the dead robot's commands timed out: the sim stopped it
     assert moved[2] < 0.01  # its follower stopped
-    assert modes[-1, 1] == "stale_stop"  # ... because its leader's state went stale
+    reported = modes[:, 1][modes[:, 1] != "no_diag"]  # the very last tick's diag may miss the shutdown
+    assert reported[-1] == "stale_stop"  # ... because its leader's state went stale
     assert m["pairs"][1]["fov_violation_steps"] == 0  # and stopped safely: robot 1 stays in view
     assert verify(tmp_path / "out" / "run.rrd")  # the survivors' and the dead robot's streams, merged
 
