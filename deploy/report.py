@@ -151,14 +151,15 @@ def _deg(x):
 
 def _heatmap(values: np.ndarray, drops, lats, title: str, fmt: str, out: Path, cmap: str) -> None:
     fig, ax = plt.subplots(figsize=(6.0, 4.2))
-    im = ax.imshow(values, cmap=cmap, origin="lower", aspect="auto")
+    top = max(float(np.nanmax(values)), 1e-9) if np.isfinite(values).any() else 1.0
+    im = ax.imshow(values, cmap=cmap, origin="lower", aspect="auto", vmin=0.0, vmax=top)
     ax.set_xticks(range(len(lats)), [f"{x:g}" for x in lats])
     ax.set_yticks(range(len(drops)), [f"{100 * x:g}" for x in drops])
     ax.set_xlabel("leader-state latency [ms]")
     ax.set_ylabel("leader-state drop [%]")
     for i in range(len(drops)):
         for j in range(len(lats)):
-            ax.text(j, i, format(values[i, j], fmt), ha="center", va="center", color="w" if values[i, j] > np.nanmax(values) / 2 else "k")
+            ax.text(j, i, format(values[i, j], fmt), ha="center", va="center", color="w" if values[i, j] > top / 2 else "k")
     fig.colorbar(im, ax=ax)
     ax.set_title(title)
     fig.tight_layout()
