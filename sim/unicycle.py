@@ -22,11 +22,12 @@ def clip_command(u: np.ndarray, actuator: ActuatorConfig) -> np.ndarray:
 
 
 def integrate_unicycle(pose: Pose, u: np.ndarray, dt: float) -> Pose:
-    """Exact pose after holding u = [v, omega] for dt seconds (an arc, or a segment when omega = 0)."""
+    """Exact pose after holding u = [v, omega] for dt seconds: an arc (a segment when omega = 0).
+
+    The chord of the arc is v dt sinc(omega dt / 2) along the mid-arc heading, a form that
+    stays accurate however small omega is (no v / omega radius)."""
     v, w = float(u[0]), float(u[1])
-    th = pose.theta
-    if abs(w) < 1e-9:
-        return Pose(pose.x + v * dt * math.cos(th), pose.y + v * dt * math.sin(th), th)
-    th1 = th + w * dt
-    r = v / w
-    return Pose(pose.x + r * (math.sin(th1) - math.sin(th)), pose.y - r * (math.cos(th1) - math.cos(th)), wrap_angle(th1))
+    half = 0.5 * w * dt
+    chord = v * dt * (math.sin(half) / half if abs(half) > 1e-6 else 1.0 - half * half / 6.0)
+    mid = pose.theta + half
+    return Pose(pose.x + chord * math.cos(mid), pose.y + chord * math.sin(mid), wrap_angle(pose.theta + w * dt))

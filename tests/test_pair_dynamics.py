@@ -3,7 +3,7 @@
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agents.control.formation import g_inverse, g_matrix, pair_rates
@@ -19,6 +19,7 @@ angles = st.floats(-math.pi, math.pi)
     L=st.floats(0.7, 7.5), alpha=angles, phi=st.floats(-1.2, 1.2), theta_l=angles,
     v_f=st.floats(-1.0, 1.0), w_f=st.floats(-2.0, 2.0), v_l=st.floats(-1.0, 1.0), w_l=st.floats(-2.0, 2.0),
 )
+@example(L=1.0, alpha=0.0, phi=0.0, theta_l=1.0, v_f=0.0, w_f=0.0, v_l=1.0, w_l=1.192092896e-07)  # tiny omega
 def test_pair_rates_match_finite_differences(L, alpha, phi, theta_l, v_f, w_f, v_l, w_l):
     leader = Pose(1.0, -2.0, theta_l)
     follower = follower_pose_for(leader, PairState(L, alpha, phi), D)
