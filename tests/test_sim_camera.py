@@ -59,7 +59,7 @@ def test_box_centre_column_agrees_with_phi_within_one_class(world):
         seen += 1
         phi_box = cam.bearing_of_column((box[0] + box[2]) / 2.0)
         assert abs(phi_box - phi) < CLASSES.width_rad, (L, phi, phi_box, box)
-    assert seen >= 0.9 * len(pairs)
+    assert seen >= 0.8 * len(pairs)  # the track-side walls and stands hide some random poses
 
 
 def test_leader_left_of_heading_is_in_the_left_half_of_the_image(world):

@@ -125,8 +125,10 @@ def _reproducer() -> dict:
     ps = w.poses()
     L = pair_state(ps[1], ps[2], cfg.controller.d_m).L
     mask = raw.seg[y0:y1, x0:x1] == w.bodies[1]
-    pit = 5  # body unique id of the pit building (oval world build order)
-    assert p.getVisualShapeData(pit, physicsClientId=w.client)[0][3][0] == 2 * 7.0
+    # The pit building: the body whose box is 14 x 2.4 x 2.4 m (the oval world's only one).
+    ids = [p.getBodyUniqueId(k, physicsClientId=w.client) for k in range(p.getNumBodies(physicsClientId=w.client))]
+    pit = next(b for b in ids if any(tuple(round(x, 3) for x in sh[3]) == (14.0, 2.4, 2.4)
+                                     for sh in p.getVisualShapeData(b, physicsClientId=w.client)))
     return {"rendered": rendered, "plane_shifts": w.plane_shifts, "leader_box_2": box,
             "pit_building_px": int(np.count_nonzero(raw.seg == pit)),
             "depth_at_leader_2": float(np.nanmedian(frame.depth[y0:y1, x0:x1][mask])),

@@ -100,3 +100,31 @@ def test_step_drives_robots_kinematically_within_actuator_limits(worlds):
     assert math.isclose(ps[0].x, 0.1 * CFG.actuator.v_max_mps) and math.isclose(ps[1].x, -1.95)
     assert math.isclose(ps[2].theta, math.pi / 2 - 0.1 * CFG.actuator.w_max_rps)
     assert math.isclose(world.stamp, 0.1) and world.render(1).stamp == world.stamp
+
+
+@pytest.mark.parametrize("env", ["oval", "outdoor"])
+def test_every_scenery_shape_is_in_the_world(env):
+    """pybullet silently keeps only 16 shapes per createVisualShapeArray: none may be lost."""
+    import pybullet as p
+
+    from sim.worlds.scene import Builder
+
+    requested = []
+    real_array = Builder._array
+
+    def counting(self, kinds, items, rgba, texture):
+        requested.append(len(items))
+        return real_array(self, kinds, items, rgba, texture)
+
+    Builder._array = counting
+    try:
+        world = World(env, load_config(), 1)
+    finally:
+        Builder._array = real_array
+    try:
+        ids = [p.getBodyUniqueId(k, physicsClientId=world.client) for k in range(p.getNumBodies(physicsClientId=world.client))]
+        held = sum(len(p.getVisualShapeData(b, physicsClientId=world.client)) for b in ids if b not in world.bodies)
+        assert sum(requested) > 16 * 2  # the worlds do build arrays larger than one body holds
+        assert held >= sum(requested)
+    finally:
+        world.close()

@@ -18,6 +18,8 @@ import pybullet as p
 
 from sim.camera import Lighting
 from sim.plane_guard import box_faces
+
+MAX_SHAPES_PER_BODY = 16  # pybullet keeps no more visual shapes in one createVisualShapeArray
 from sim.scenario import OvalRoute
 
 
@@ -105,37 +107,43 @@ class Builder:
                 idx += [a, a + 1, a + cells + 2, a, a + cells + 2, a + cells + 1]
         return self.mesh(verts, idx, uvs, [[0.0, 0.0, 1.0]] * len(verts), self.texture(rgb))
 
-    def boxes(self, items: list[tuple[tuple, tuple, float]], rgba: tuple, texture: int | None = None) -> int:
+    def boxes(self, items: list[tuple[tuple, tuple, float]], rgba: tuple, texture: int | None = None) -> list[int]:
         """One body made of boxes: items are (centre xyz, half extents, yaw)."""
         self._faces += [box_faces(c[:2], h[:2], yaw) for c, h, yaw in items]
         return self._array([p.GEOM_BOX] * len(items), items, rgba, texture)
 
-    def cylinders(self, items: list[tuple[tuple, float, float]], rgba: tuple) -> int:
+    def cylinders(self, items: list[tuple[tuple, float, float]], rgba: tuple) -> list[int]:
         """One body made of vertical cylinders: items are (centre xyz, radius, length)."""
         shaped = [(c, (r, ln, 0.0), 0.0) for c, r, ln in items]
         return self._array([p.GEOM_CYLINDER] * len(items), shaped, rgba, None)
 
-    def spheres(self, items: list[tuple[tuple, float]], rgba: tuple) -> int:
+    def spheres(self, items: list[tuple[tuple, float]], rgba: tuple) -> list[int]:
         """One body made of spheres: items are (centre xyz, radius)."""
         shaped = [(c, (r, 0.0, 0.0), 0.0) for c, r in items]
         return self._array([p.GEOM_SPHERE] * len(items), shaped, rgba, None)
 
-    def _array(self, kinds: list[int], items: list, rgba: tuple, texture: int | None) -> int:
-        box = [k == p.GEOM_BOX for k in kinds]
-        vis = p.createVisualShapeArray(
-            shapeTypes=kinds,
-            halfExtents=[list(it[1]) if b else [0.0, 0.0, 0.0] for it, b in zip(items, box)],
-            radii=[0.0 if b else it[1][0] for it, b in zip(items, box)],
-            lengths=[0.0 if b else it[1][1] for it, b in zip(items, box)],
-            visualFramePositions=[list(it[0]) for it in items],
-            visualFrameOrientations=[p.getQuaternionFromEuler([0.0, 0.0, it[2]]) for it in items],
-            physicsClientId=self.client,
-        )
-        body = p.createMultiBody(0.0, -1, vis, [0.0, 0.0, 0.0], physicsClientId=self.client)
-        for k in range(len(items)):
+    def _array(self, kinds: list[int], items: list, rgba: tuple, texture: int | None) -> list[int]:
+        """Bodies of up to MAX_SHAPES_PER_BODY shapes each: pybullet's createVisualShapeArray
+        keeps only the first 16 shapes of a body and drops the rest without an error."""
+        bodies = []
+        for k0 in range(0, len(items), MAX_SHAPES_PER_BODY):
+            chunk, chunk_kinds = items[k0 : k0 + MAX_SHAPES_PER_BODY], kinds[k0 : k0 + MAX_SHAPES_PER_BODY]
+            box = [k == p.GEOM_BOX for k in chunk_kinds]
+            vis = p.createVisualShapeArray(
+                shapeTypes=chunk_kinds,
+                halfExtents=[list(it[1]) if b else [0.0, 0.0, 0.0] for it, b in zip(chunk, box)],
+                radii=[0.0 if b else it[1][0] for it, b in zip(chunk, box)],
+                lengths=[0.0 if b else it[1][1] for it, b in zip(chunk, box)],
+                visualFramePositions=[list(it[0]) for it in chunk],
+                visualFrameOrientations=[p.getQuaternionFromEuler([0.0, 0.0, it[2]]) for it in chunk],
+                physicsClientId=self.client,
+            )
+            body = p.createMultiBody(0.0, -1, vis, [0.0, 0.0, 0.0], physicsClientId=self.client)
             kw = {"textureUniqueId": texture} if texture is not None else {}
-            p.changeVisualShape(body, -1, shapeIndex=k, rgbaColor=list(rgba), physicsClientId=self.client, **kw)
-        return body
+            for k in range(len(chunk)):
+                p.changeVisualShape(body, -1, shapeIndex=k, rgbaColor=list(rgba), physicsClientId=self.client, **kw)
+            bodies.append(body)
+        return bodies
 
     def roof(self, centre: tuple, yaw: float, hx: float, hy: float, z0: float, rise: float, rgba: tuple) -> int:
         """Gable roof (triangular prism) over a hx x hy rectangle whose eaves are at height z0."""
