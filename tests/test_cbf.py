@@ -107,3 +107,14 @@ def test_baseline_passes_the_nominal_through():
     assert not r.modified and r.slack == 0.0
     with pytest.raises(ValueError, match="unknown controller"):
         make_filter("mpc", CFG.camera, CFG.cbf, CFG.actuator, CFG.controller)
+
+
+def test_fast_rows_match_the_matrix_formulation():
+    """The filter's plain-float G and b equal A g + Cbar and -gamma h - (A f - Cbar) u_{i-1}."""
+    filt = _filter()
+    for m, u_l, _ in _instances(50, seed=4):
+        G_fast, b_fast, h_fast = filt._rows(m, u_l)
+        G, b, h = constraint_rows(m, u_l, SAFE, CFG.cbf.gamma, CFG.controller.d_m)
+        np.testing.assert_allclose(np.reshape(G_fast, (4, 2)), G, atol=1e-12)
+        np.testing.assert_allclose(b_fast, b, atol=1e-12)
+        assert h_fast == h
