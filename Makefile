@@ -48,7 +48,7 @@ $(MODEL): | $(DATA)/meta.json
 # lockstep clock (reproducible whatever the machine's load).
 demo: $(STAMP) $(MODEL)
 	$(BIN)/fovguard launch --robots 3 --env oval --controller cbf --estimator learned \
-	  --model $(MODEL) --duration 60 --lockstep --out $(OUT)
+	  --model $(MODEL) --lockstep --out $(OUT)
 	@echo "demo outputs: $(OUT)/metrics.json, $(OUT)/pairs.png, $(OUT)/run.rrd (open with: $(BIN)/rerun $(OUT)/run.rrd)"
 
 kinematic: $(STAMP)

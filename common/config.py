@@ -111,10 +111,12 @@ class Stage(_Model):
 
 
 def _paper_stages() -> tuple[Stage, ...]:
+    """Behind, to the side, behind. Stage 3 lasts 30 s: alpha returns with the time constant
+    1/K_alpha = 6.7 s, so 20 s (3 time constants) ends before it settles within 3 degrees."""
     return (
         Stage(duration_s=20.0, L_d_m=1.5, alpha_d_rad=0.0),
         Stage(duration_s=20.0, L_d_m=1.5, alpha_d_rad=1.0),
-        Stage(duration_s=20.0, L_d_m=1.5, alpha_d_rad=0.0),
+        Stage(duration_s=30.0, L_d_m=1.5, alpha_d_rad=0.0),
     )
 
 

@@ -328,7 +328,7 @@ def launch(args: argparse.Namespace) -> dict:
 
     if args.robots < 2:
         raise ConfigError("--robots must be at least 2 (a leader and a follower)")
-    if not args.duration > 0:
+    if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration must be positive")
     if args.estimator == "learned" and not args.model:
         raise ConfigError("--estimator learned needs --model PATH")
@@ -345,6 +345,8 @@ def launch(args: argparse.Namespace) -> dict:
         extra["runtime.clock"] = "lockstep"
     args.run = run
     cfg = config_from_args(args, extra)
+    if args.duration is None:
+        args.duration = cfg.scenario.duration_s
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{port}"

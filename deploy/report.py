@@ -30,9 +30,10 @@ from sim.plots import plot_pairs  # noqa: E402
 
 @dataclass(frozen=True)
 class Plan:
-    """What the report runs. quick: short stages and reduced grids, for CI."""
+    """What the report runs. quick: stages cut to stage_scale of the configured ones and
+    reduced grids, for CI."""
 
-    stage_s: float
+    stage_scale: float
     drops: tuple[float, ...]
     latencies_ms: tuple[float, ...]
     chains: tuple[int, ...]
@@ -41,8 +42,8 @@ class Plan:
     @classmethod
     def make(cls, quick: bool) -> "Plan":
         if quick:
-            return cls(stage_s=6.0, drops=(0.0, 0.3), latencies_ms=(0.0, 100.0), chains=(2, 4), drive_frames=150)
-        return cls(stage_s=20.0, drops=(0.0, 0.1, 0.2, 0.3, 0.5), latencies_ms=(0.0, 50.0, 100.0, 200.0),
+            return cls(stage_scale=0.3, drops=(0.0, 0.3), latencies_ms=(0.0, 100.0), chains=(2, 4), drive_frames=150)
+        return cls(stage_scale=1.0, drops=(0.0, 0.1, 0.2, 0.3, 0.5), latencies_ms=(0.0, 50.0, 100.0, 200.0),
                    chains=(2, 4, 6, 8, 10), drive_frames=900)
 
 
@@ -51,7 +52,6 @@ class Run:
     name: str
     metrics: dict
     record: dict
-    wall_s: float
 
 
 class Reporter:
@@ -60,16 +60,21 @@ class Reporter:
         self.config_path = out / "scenario.toml"
         base = load_config(config)
         stages = [
-            {"duration_s": plan.stage_s, "L_d_m": s.L_d_m, "alpha_d_rad": s.alpha_d_rad} for s in base.scenario.stages
+            {"duration_s": plan.stage_scale * s.duration_s, "L_d_m": s.L_d_m, "alpha_d_rad": s.alpha_d_rad} for s in base.scenario.stages
         ]
         self.config_path.write_text(_toml({"scenario": {"stages": stages}}, config))
         self.cfg: FovguardConfig = load_config(self.config_path)
         self.duration = self.cfg.scenario.duration_s
         self.log: list[str] = []
+        self.runs: dict[tuple, Run] = {}  # one run per distinct setting (run 1's CBF is also a link and a chain cell)
 
     def launch(self, name: str, *, env="oval", robots=2, controller="cbf", estimator="learned",
                drop=0.0, latency_ms=0.0) -> Run:
-        """One `fovguard launch` run in DIR/runs/<name> (reused when complete and --reuse)."""
+        """One `fovguard launch` run in DIR/runs/<name>; a setting already run in this report is
+        not run again, and with --reuse a complete run on disk is read instead of rerun."""
+        key = (env, robots, controller, estimator, float(drop), float(latency_ms))
+        if key in self.runs:
+            return self.runs[key]
         d = self.out / "runs" / name
         cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", str(robots), "--env", env,
                "--controller", controller, "--estimator", estimator, "--duration", f"{self.duration:g}",
@@ -78,18 +83,17 @@ class Reporter:
         if estimator == "learned":
             cmd += ["--model", str(self.model)]
         done = d / "metrics.json"
-        t0 = time.monotonic()
         if not (self.reuse and done.is_file() and json.loads(done.read_text()).get("completed")):
             print(f"[report] {name}: {shlex.join(cmd[2:])}", flush=True)
             r = subprocess.run(cmd, capture_output=True, text=True)
             if r.returncode != 0 or not done.is_file():
                 tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["no output"]
                 raise RuntimeError(f"run {name} failed (exit {r.returncode}): {tail[0]}")
-        wall = time.monotonic() - t0
         self.log.append(shlex.join(["fovguard", *cmd[3:]]))
         with np.load(d / "record.npz", allow_pickle=False) as z:
             record = {k: z[k] for k in z.files}
-        return Run(name, json.loads(done.read_text()), record, wall)
+        self.runs[key] = Run(name, json.loads(done.read_text()), record)
+        return self.runs[key]
 
     def compare(self, tag: str, env: str, robots: int) -> dict[str, Run]:
         return {c: self.launch(f"{tag}-{c}", env=env, robots=robots, controller=c) for c in ("cbf", "baseline")}
@@ -266,7 +270,7 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     md += ["## Machine and command", "",
            f"- machine: {platform.machine()}, {platform.processor() or 'unknown CPU'}, "
            f"{_cores()} cores, Python {platform.python_version()}, {platform.platform()}",
-           f"- total wall time: {elapsed / 60:.1f} min; stage length {plan.stage_s:g} s"
+           f"- total wall time: {elapsed / 60:.1f} min; stages {', '.join(f'{st.duration_s:g}' for st in rep.cfg.scenario.stages)} s"
            + (" (--quick)" if quick else ""),
            f"- regenerate: `fovguard report --out {out}{' --quick' if quick else ''} --model {model}`",
            "", "Runs (each with metrics.json, record.npz, pairs.png, run.rrd under runs/):", "",

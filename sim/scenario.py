@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import ScenarioConfig, Stage
-from common.geometry import Pose, wrap_angle
+from common.geometry import Pose, front_point, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -123,12 +123,26 @@ class StageSchedule:
 
 
 def initial_chain(route: OvalRoute, n_robots: int, spacing_m: float, d: float) -> list[Pose]:
-    """Start poses: robot 0 on the route start, each follower spacing_m behind its leader's
-    centre (measured from its front point), on the straight and with the same heading."""
-    start = route.pose_at(0.0)
-    poses = [start]
+    """Start poses on the route, all heading along it. Each follower stands behind its leader
+    on the route where its front point is spacing_m [m] from the leader's centre. Robot 0
+    starts (N - 1)(spacing_m + d) along the bottom straight (at most its end), so the chain
+    fits on the straight, directly behind (alpha = 0); the followers of a longer chain
+    continue around the half-circle (never off the route, where scenery stands)."""
+    s = min((n_robots - 1) * (spacing_m + d), route.straight_m)
+    poses = [route.pose_at(s)]
     for _ in range(1, n_robots):
         lead = poses[-1]
-        back = spacing_m + d
-        poses.append(Pose(lead.x - back * math.cos(lead.theta), lead.y - back * math.sin(lead.theta), lead.theta))
+
+        def gap(ds: float) -> float:
+            fx, fy = front_point(route.pose_at(s - ds), d)
+            return math.hypot(lead.x - fx, lead.y - fy) - spacing_m
+
+        lo, hi = 0.0, spacing_m + d
+        while gap(hi) < 0.0:  # chord shorter than the arc on a curve: widen the bracket
+            hi *= 1.5
+        for _ in range(60):  # bisection; gap grows with ds while the chord < the diameter
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if gap(mid) < 0.0 else (lo, mid)
+        s -= hi
+        poses.append(route.pose_at(s))
     return poses

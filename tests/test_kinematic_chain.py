@@ -84,7 +84,7 @@ def test_cli_compare_writes_metrics_and_plot(tmp_path):
     assert set(doc) == {"cbf", "baseline"}
     for kind, m in doc.items():
         assert m["controller"] == kind and m["estimator"] == "oracle" and m["robots"] == 3
-        assert m["duration_s"] == pytest.approx(60.0)
+        assert m["duration_s"] == pytest.approx(CFG.scenario.duration_s) == pytest.approx(70.0)
         for p in m["pairs"]:
             for key in ("follower", "fov_violation_steps", "fov_violation_s", "min_h", "rmse_L_m",
                         "rmse_alpha_rad", "filter_active_fraction", "qp_slack_max"):

@@ -73,3 +73,40 @@ def test_augmenter_is_reproducible_from_seed_and_varies():
     assert all(np.array_equal(x[0], y[0]) and x[1] == y[1] for x, y in zip(a, b))
     assert len({x[0].tobytes() for x in a}) > 10
     assert {x[1] for x in a} == {3, CLASSES.mirror(3)}
+
+
+def _block_at(phi: float, size: int = 88) -> tuple[np.ndarray, float]:
+    """Noise image with a white block centred on the column of bearing phi; its centre column."""
+    f = (size / 2) / np.tan(CLASSES.psi_max_rad)
+    u = size / 2 - f * np.tan(phi)
+    img = np.random.default_rng(1).integers(0, 80, (size, size, 3)).astype(np.uint8)
+    img[40:48, int(round(u)) - 2:int(round(u)) + 2] = 255
+    return img, u
+
+
+@pytest.mark.parametrize("phi,shift", [(0.2, 6), (-0.3, -7), (0.0, 10), (0.1, -3)])
+def test_yaw_shift_moves_the_leader_and_relabels_it_from_its_new_column(phi, shift):
+    img, u = _block_at(phi)
+    out, phi2 = augment.yaw_shift(img, phi, shift, CLASSES)
+    assert out.shape == img.shape and out.dtype == np.uint8
+    cols = np.flatnonzero(out[44, :, 0] == 255)
+    assert cols.mean() - np.flatnonzero(img[44, :, 0] == 255).mean() == pytest.approx(shift)
+    f = 44 / np.tan(CLASSES.psi_max_rad)
+    assert 44 - f * np.tan(phi2) == pytest.approx(u + shift)  # the new bearing is the new column's
+    assert np.sign(phi2 - phi) == -np.sign(shift)  # content moving right = leader more to the right
+
+
+def test_yaw_shift_refuses_to_push_the_leader_to_the_edge_and_augmenter_keeps_labels_consistent():
+    edge = CLASSES.psi_max_rad - 0.5 * CLASSES.width_rad
+    img, _ = _block_at(edge)
+    assert augment.yaw_shift(img, edge, -5, CLASSES) is None  # towards the left edge: refused
+    aug = Augmenter(CLASSES, p_hsv=0, p_flip=0.5, p_gauss=0, p_hblur=0, p_vblur=0, p_swap=0, p_shift=1.0)
+    for i in range(40):
+        phi = float(np.random.default_rng(i).uniform(-0.4, 0.4))
+        img, _ = _block_at(phi)
+        out, lab = aug(img, CLASSES.label(phi), np.random.default_rng(i), phi)
+        cols = np.flatnonzero(out[44, :, 0] == 255)
+        f = 44 / np.tan(CLASSES.psi_max_rad)
+        seen = float(np.arctan((44 - (cols.mean() + 0.5)) / f))  # bearing of the block where it now is
+        assert abs(CLASSES.centre(lab) - seen) <= CLASSES.width_rad, (i, lab, seen)
+    assert aug(img, CLASSES.not_in_view, np.random.default_rng(0), float("nan"))[1] == CLASSES.not_in_view

@@ -58,7 +58,7 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("perc")
     write_synthetic(root / "train", 1600, seed=1)
     write_synthetic(root / "test", 400, seed=2)
-    summary = train(root / "train", root / "m.pt", TrainOptions(epochs=6, seed=0, progress=False))
+    summary = train(root / "train", root / "m.pt", TrainOptions(epochs=6, seed=0, batch_size=32, progress=False))
     return root, summary
 
 

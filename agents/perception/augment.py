@@ -3,12 +3,17 @@
 Every transform takes an (S, S, 3) uint8 RGB image and a numpy Generator and returns a new
 image of the same shape and dtype. The horizontal flip also mirrors the class label
 (phi -> -phi, common.labels.BearingClasses.mirror); not-in-view stays not-in-view.
+One transform is the project's, not the paper's: `yaw_shift` moves an in-view image
+sideways by a few pixels and relabels it from the leader's true bearing (what a small yaw
+of the camera does). An MLP has no translation invariance: it must see the leader at every
+column against every background, and the shift shows it more of them than 28,000 renders do.
 `Augmenter` applies each transform with its own probability, all draws from one seeded
 generator, so a training run is reproducible from its seed.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -52,6 +57,21 @@ def vertical_blur(img: np.ndarray, rng: np.random.Generator, max_len: int = 7) -
     return cv2.blur(img, (1, k))
 
 
+def yaw_shift(img: np.ndarray, phi: float, shift_px: int, classes: BearingClasses) -> tuple[np.ndarray, float] | None:
+    """Shift an image whose leader is at bearing phi [rad] by shift_px columns (positive =
+    content moves right, edge columns replicated); returns it with the leader's new bearing,
+    or None when that bearing would come within one class width of the FOV edge (the leader
+    could then leave the frame, and its label would be a guess). Pinhole columns: the leader's
+    centre is at u = S/2 - f tan(phi), f = (S/2) / tan(psi_max)."""
+    size = img.shape[1]
+    f = (size / 2.0) / math.tan(classes.psi_max_rad)
+    phi2 = math.atan(math.tan(phi) - shift_px / f)
+    if not abs(phi2) <= classes.psi_max_rad - classes.width_rad:
+        return None
+    m = np.float32([[1, 0, shift_px], [0, 1, 0]])
+    return cv2.warpAffine(img, m, (size, img.shape[0]), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE), phi2
+
+
 _SWAPS = ((0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
 
 
@@ -71,11 +91,20 @@ class Augmenter:
     p_hblur: float = 0.1
     p_vblur: float = 0.1
     p_swap: float = 0.05
+    p_shift: float = 0.5
+    max_shift_px: int = 10
 
-    def __call__(self, img: np.ndarray, label: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
-        """Augmented copy of img and its (possibly mirrored) label."""
+    def __call__(self, img: np.ndarray, label: int, rng: np.random.Generator,
+                 phi: float = math.nan) -> tuple[np.ndarray, int]:
+        """Augmented copy of img and its label (mirrored with a flip; for a shift, the class of
+        the shifted true bearing phi [rad], which in-view images need for it)."""
         if rng.random() < self.p_flip:
-            img, label = hflip(img), self.classes.mirror(int(label))
+            img, label, phi = hflip(img), self.classes.mirror(int(label)), -phi
+        if label != self.classes.not_in_view and math.isfinite(phi) and rng.random() < self.p_shift:
+            k = int(rng.integers(1, self.max_shift_px + 1)) * int(rng.choice((-1, 1)))
+            shifted = yaw_shift(img, phi, k, self.classes)
+            if shifted is not None:
+                img, label = shifted[0], self.classes.label(shifted[1])
         if rng.random() < self.p_hsv:
             img = hsv_jitter(img, rng)
         blur = rng.random()

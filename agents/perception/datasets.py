@@ -37,8 +37,9 @@ class AugmentedImages(Dataset):
     """Items (image (S, S, 3) uint8, label) for the given indices; augmented when augmenter is set."""
 
     def __init__(self, images: np.ndarray, labels: np.ndarray, indices: np.ndarray,
-                 augmenter: Augmenter | None = None, seed: int = 0) -> None:
+                 augmenter: Augmenter | None = None, seed: int = 0, phi: np.ndarray | None = None) -> None:
         self.images, self.labels, self.indices = images, labels, np.asarray(indices)
+        self.phi = phi  # true bearings [rad] (NaN = undefined), for the augmenter's relabelling shift
         self.augmenter, self.seed, self.epoch = augmenter, int(seed), 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -52,7 +53,8 @@ class AugmentedImages(Dataset):
         img, label = self.images[j], int(self.labels[j])
         if self.augmenter is not None:
             rng = np.random.default_rng((self.seed, self.epoch, j))
-            img, label = self.augmenter(img, label, rng)
+            phi = float(self.phi[j]) if self.phi is not None else float("nan")
+            img, label = self.augmenter(img, label, rng, phi)
         return img, label
 
 

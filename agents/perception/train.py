@@ -83,10 +83,10 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
         model = BearingMLP(settings["image_size"], classes.n_outputs)
         if opts.init is not None:
             model.load_state_dict(load_model(opts.init, settings)[0].state_dict())
-        items = AugmentedImages(data.images, data.labels, train_idx, Augmenter(classes), opts.seed)
+        items = AugmentedImages(data.images, data.labels, train_idx, Augmenter(classes), opts.seed, data.phi)
         loader = DataLoader(items, batch_size=opts.batch_size, shuffle=True, collate_fn=collate,
                             generator=torch.Generator().manual_seed(opts.seed), drop_last=len(items) > opts.batch_size)
-        optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+        optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay, fused=True)
         sched = torch.optim.lr_scheduler.OneCycleLR(optim, max_lr=opts.lr, epochs=opts.epochs,
                                                     steps_per_epoch=len(loader), pct_start=0.15)
         best = {"val_accuracy": -1.0, "val_loss": float("inf"), "epoch": -1}

@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=("cbf", "baseline"), default="cbf")
     p.add_argument("--estimator", choices=("learned", "oracle"), default="learned")
     p.add_argument("--model", help="bearing MLP file for --estimator learned")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the stage schedule)")
     p.add_argument("--drop", type=float, help="drop probability of every leader-to-follower state link")
     p.add_argument("--latency-ms", type=float, help="latency of every leader-to-follower state link [ms]")
     p.add_argument("--jitter-ms", type=float, help="jitter (uniform +-) of every state link [ms]")
