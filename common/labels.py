@@ -76,3 +76,19 @@ class BearingClasses:
     def mirror(self, k: int) -> int:
         """Class seen in the horizontally flipped image (phi -> -phi); not_in_view stays."""
         return k if k == self.not_in_view else self.n - 1 - k
+
+    def soft_targets(self, labels: np.ndarray, phi: np.ndarray, sigma_classes: float) -> np.ndarray:
+        """(B, n_outputs) training targets: for an in-view label with a known bearing phi [rad],
+        a Gaussian of sigma_classes class widths around phi over the in-view classes (a leader
+        near a boundary is half one class, half the next); otherwise the label one-hot."""
+        labels = np.asarray(labels, np.int64)
+        out = np.zeros((len(labels), self.n_outputs), np.float32)
+        out[np.arange(len(labels)), labels] = 1.0
+        phi = np.asarray(phi, np.float64)
+        soft = (labels != self.not_in_view) & np.isfinite(phi)
+        if sigma_classes > 0 and soft.any():
+            z = (self.centres()[None, :] - phi[soft, None]) / (sigma_classes * self.width_rad)
+            w = np.exp(-0.5 * z**2)
+            out[soft, : self.n] = w / w.sum(1, keepdims=True)
+            out[soft, self.n] = 0.0
+        return out

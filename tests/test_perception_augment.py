@@ -53,15 +53,16 @@ def test_blurs_act_along_their_axis():
 
 def test_flip_mirrors_label_and_keeps_not_in_view():
     rng = np.random.default_rng(0)
-    aug = Augmenter(CLASSES, p_hsv=0, p_flip=1.0, p_gauss=0, p_hblur=0, p_vblur=0, p_swap=0)
+    aug = Augmenter(CLASSES, p_hsv=0, p_flip=1.0, p_gauss=0, p_hblur=0, p_vblur=0, p_swap=0, p_shift=0)
     img = _image()
     for k in range(CLASSES.n):
-        out, lab = aug(img, k, rng)
+        out, lab, phi = aug(img, k, rng, CLASSES.centre(k))
+        assert phi == -CLASSES.centre(k)
         assert lab == CLASSES.n - 1 - k
         assert np.array_equal(out, img[:, ::-1])
         # the mirrored label is the class of the mirrored bearing
         assert lab == CLASSES.label(-CLASSES.centre(k))
-    out, lab = aug(img, CLASSES.not_in_view, rng)
+    out, lab, _ = aug(img, CLASSES.not_in_view, rng)
     assert lab == CLASSES.not_in_view
 
 
@@ -104,7 +105,8 @@ def test_yaw_shift_refuses_to_push_the_leader_to_the_edge_and_augmenter_keeps_la
     for i in range(40):
         phi = float(np.random.default_rng(i).uniform(-0.4, 0.4))
         img, _ = _block_at(phi)
-        out, lab = aug(img, CLASSES.label(phi), np.random.default_rng(i), phi)
+        out, lab, phi2 = aug(img, CLASSES.label(phi), np.random.default_rng(i), phi)
+        assert lab == CLASSES.label(phi2)
         cols = np.flatnonzero(out[44, :, 0] == 255)
         f = 44 / np.tan(CLASSES.psi_max_rad)
         seen = float(np.arctan((44 - (cols.mean() + 0.5)) / f))  # bearing of the block where it now is

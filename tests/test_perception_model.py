@@ -152,3 +152,16 @@ def test_cli_train_and_eval(tmp_path, trained, capsys):
     assert out["n"] == 400
     assert main(["eval", "--model", str(tmp_path / "none.pt"), "--data", str(root / "test")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_soft_targets_split_boundary_cases_and_keep_not_in_view_hard():
+    w = CLASSES.width_rad
+    k = 10
+    boundary = CLASSES.centre(k) + w / 2  # exactly between classes k and k+1 (ascending order)
+    t = CLASSES.soft_targets(np.array([k, k, CLASSES.not_in_view, k]),
+                             np.array([CLASSES.centre(k), boundary, np.nan, np.nan]), sigma_classes=0.5)
+    assert t.shape == (4, CLASSES.n_outputs) and np.allclose(t.sum(1), 1.0)
+    assert t[0].argmax() == k and t[0, k] > 0.7 and t[0, CLASSES.not_in_view] == 0.0
+    assert t[1, k] == pytest.approx(t[1, k + 1]) and t[1, k] > 0.3
+    assert t[2, CLASSES.not_in_view] == 1.0 and t[3, k] == 1.0  # not in view / unknown bearing: one-hot
+    assert np.array_equal(CLASSES.soft_targets(np.array([k]), np.array([boundary]), 0.0)[0], np.eye(CLASSES.n_outputs)[k])

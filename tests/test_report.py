@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-REPORT_IMAGES = 8000
-REPORT_EPOCHS = 4
+REPORT_IMAGES = 10000
+REPORT_EPOCHS = 5
 FIGURES = ("fig_oval2.png", "fig_outdoor2.png", "fig_oval3_pair2.png", "fig_filter.png",
            "fig_link_violations.png", "fig_link_error.png", "fig_chain_cost.png")
 

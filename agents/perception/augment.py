@@ -95,16 +95,17 @@ class Augmenter:
     max_shift_px: int = 10
 
     def __call__(self, img: np.ndarray, label: int, rng: np.random.Generator,
-                 phi: float = math.nan) -> tuple[np.ndarray, int]:
-        """Augmented copy of img and its label (mirrored with a flip; for a shift, the class of
-        the shifted true bearing phi [rad], which in-view images need for it)."""
+                 phi: float = math.nan) -> tuple[np.ndarray, int, float]:
+        """Augmented copy of img, its label and the leader's bearing phi [rad] in it (mirrored
+        with a flip; a shift, which needs the true phi of an in-view image, moves both)."""
         if rng.random() < self.p_flip:
             img, label, phi = hflip(img), self.classes.mirror(int(label)), -phi
         if label != self.classes.not_in_view and math.isfinite(phi) and rng.random() < self.p_shift:
             k = int(rng.integers(1, self.max_shift_px + 1)) * int(rng.choice((-1, 1)))
             shifted = yaw_shift(img, phi, k, self.classes)
             if shifted is not None:
-                img, label = shifted[0], self.classes.label(shifted[1])
+                img, phi = shifted
+                label = self.classes.label(phi)
         if rng.random() < self.p_hsv:
             img = hsv_jitter(img, rng)
         blur = rng.random()
@@ -116,4 +117,4 @@ class Augmenter:
             img = vertical_blur(img, rng)
         if rng.random() < self.p_swap:
             img = channel_swap(img, rng)
-        return img, int(label)
+        return img, int(label), phi

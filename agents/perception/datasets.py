@@ -48,21 +48,22 @@ class AugmentedImages(Dataset):
     def __len__(self) -> int:
         return len(self.indices)
 
-    def __getitem__(self, i: int) -> tuple[np.ndarray, int]:
+    def __getitem__(self, i: int) -> tuple[np.ndarray, int, float]:
+        """(image, label, bearing phi [rad] of the leader in it, NaN when unknown)."""
         j = int(self.indices[i])
         img, label = self.images[j], int(self.labels[j])
+        phi = float(self.phi[j]) if self.phi is not None else float("nan")
         if self.augmenter is not None:
             rng = np.random.default_rng((self.seed, self.epoch, j))
-            phi = float(self.phi[j]) if self.phi is not None else float("nan")
-            img, label = self.augmenter(img, label, rng, phi)
-        return img, label
+            img, label, phi = self.augmenter(img, label, rng, phi)
+        return img, label, phi
 
 
-def collate(items: list[tuple[np.ndarray, int]]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Stack items into (B, 3, S, S) float32 and (B,) int64."""
-    x = to_tensor(np.stack([im for im, _ in items]))
-    y = torch.tensor([lab for _, lab in items], dtype=torch.int64)
-    return x, y
+def collate(items: list[tuple[np.ndarray, int, float]]) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """Stack items into (B, 3, S, S) float32 images, (B,) int64 labels and (B,) bearings [rad]."""
+    x = to_tensor(np.stack([it[0] for it in items]))
+    y = torch.tensor([it[1] for it in items], dtype=torch.int64)
+    return x, y, np.array([it[2] for it in items], np.float64)
 
 
 def split_indices(n: int, val_frac: float, seed: int) -> tuple[np.ndarray, np.ndarray]:

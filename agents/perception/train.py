@@ -37,6 +37,7 @@ class TrainOptions:
     threads: int = 2
     limit: int | None = None  # use at most this many images of the dataset
     init: str | None = None  # start from this model file's weights (fine-tuning) instead of random ones
+    label_sigma: float = 0.0  # > 0: soft targets, a Gaussian of this many class widths around the true phi
     progress: bool = True
 
 
@@ -96,9 +97,10 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
             model.train()
             total, n = 0.0, 0
             bar = tqdm(loader, desc=f"epoch {epoch + 1}/{opts.epochs}", disable=not opts.progress, leave=False)
-            for x, y in bar:
+            for x, y, phi in bar:
                 optim.zero_grad(set_to_none=True)
-                loss = torch.nn.functional.cross_entropy(model(x), y)
+                target = torch.from_numpy(classes.soft_targets(y.numpy(), phi, opts.label_sigma)) if opts.label_sigma > 0 else y
+                loss = torch.nn.functional.cross_entropy(model(x), target)
                 loss.backward()
                 optim.step()
                 sched.step()

@@ -21,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2, help="torch threads while training")
     p.add_argument("--limit", type=int, default=None, help="use at most this many images")
     p.add_argument("--init", default=None, help="fine-tune: start from this model file's weights")
+    p.add_argument("--label-sigma", type=float, default=0.0,
+                   help="soft targets: Gaussian of this many class widths around the true bearing (0 = one-hot)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,10 +30,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.epochs < 1 or args.batch_size < 1 or args.threads < 1 or not args.lr > 0:
         raise UsageError("--epochs, --batch-size and --threads must be >= 1 and --lr > 0")
+    if not args.label_sigma >= 0:
+        raise UsageError("--label-sigma must be >= 0")
     if args.limit is not None and args.limit < 2:
         raise UsageError("--limit must be at least 2")
     opts = TrainOptions(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
-                        threads=args.threads, limit=args.limit, init=args.init)
+                        threads=args.threads, limit=args.limit, init=args.init,
+                        label_sigma=args.label_sigma)
     try:
         summary = train(args.data, args.out, opts)
     except (FileNotFoundError, ValueError) as err:
