@@ -253,6 +253,7 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     ax.plot(ns, ws, "o-", label="measured")
     ax.plot(ns, slope * ns + icpt, "k--", lw=1.0, label=f"linear fit: {slope:.3f} N + {icpt:.3f}")
     ax.set_xlabel("robots N")
+    ax.set_xticks(ns)
     ax.set_ylabel("wall seconds per simulated second")
     ax.set_title("lockstep cost against chain length")
     ax.grid(alpha=0.3)

@@ -37,7 +37,7 @@ class TrainOptions:
     threads: int = 2
     limit: int | None = None  # use at most this many images of the dataset
     init: str | None = None  # start from this model file's weights (fine-tuning) instead of random ones
-    label_sigma: float = 0.0  # > 0: soft targets, a Gaussian of this many class widths around the true phi
+    label_sigma: float = 0.5  # > 0: soft targets, a Gaussian of this many class widths around the true phi
     progress: bool = True
 
 

@@ -21,7 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2, help="torch threads while training")
     p.add_argument("--limit", type=int, default=None, help="use at most this many images")
     p.add_argument("--init", default=None, help="fine-tune: start from this model file's weights")
-    p.add_argument("--label-sigma", type=float, default=0.0,
+    p.add_argument("--label-sigma", type=float, default=0.5,
                    help="soft targets: Gaussian of this many class widths around the true bearing (0 = one-hot)")
 
 
