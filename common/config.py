@@ -128,6 +128,8 @@ class ScenarioConfig(_Model):
     route_straight_m: float = Field(14.0, ge=0.0, le=100.0, description="length of each straight")
     route_radius_m: float = Field(5.0, gt=0.5, le=50.0, description="radius of the half-circles")
     initial_spacing_m: float = Field(1.5, gt=0.6, le=8.0, description="L of every pair at t=0")
+    leader_start_max_m: float = Field(3.2, ge=0.0, le=1000.0,
+                                      description="robot 0 starts (N-1) spacings along the bottom straight, at most this far")
 
     @property
     def duration_s(self) -> float:

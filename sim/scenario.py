@@ -122,13 +122,14 @@ class StageSchedule:
         return st.L_d_m, st.alpha_d_rad
 
 
-def initial_chain(route: OvalRoute, n_robots: int, spacing_m: float, d: float) -> list[Pose]:
+def initial_chain(route: OvalRoute, n_robots: int, spacing_m: float, d: float, start_max_m: float) -> list[Pose]:
     """Start poses on the route, all heading along it. Each follower stands behind its leader
     on the route where its front point is spacing_m [m] from the leader's centre. Robot 0
-    starts (N - 1)(spacing_m + d) along the bottom straight (at most its end), so the chain
-    fits on the straight, directly behind (alpha = 0); the followers of a longer chain
-    continue around the half-circle (never off the route, where scenery stands)."""
-    s = min((n_robots - 1) * (spacing_m + d), route.straight_m)
+    starts (N - 1)(spacing_m + d) along the bottom straight, at most start_max_m [m]: a short
+    chain stands directly behind on the straight (alpha = 0), and every chain reaches the
+    stage-2 conflict at about the same place; the followers of a longer chain continue around
+    the half-circle behind (on the route, never out among the scenery)."""
+    s = min((n_robots - 1) * (spacing_m + d), start_max_m, route.straight_m)
     poses = [route.pose_at(s)]
     for _ in range(1, n_robots):
         lead = poses[-1]

@@ -103,7 +103,7 @@ class World:
         self._last: list[RawImage | None] = [None] * n_robots
         self._fresh = [False] * n_robots  # last frame of robot i shows the current poses
         self._poses: list[Pose] = []
-        self.set_poses(initial_chain(self.route, n_robots, cfg.scenario.initial_spacing_m, cfg.controller.d_m))
+        self.set_poses(initial_chain(self.route, n_robots, cfg.scenario.initial_spacing_m, cfg.controller.d_m, cfg.scenario.leader_start_max_m))
 
     @property
     def n_robots(self) -> int:

@@ -1,6 +1,7 @@
 """2- and 3-robot kinematic chains through the three stages: CBF safe, baseline not."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -8,8 +9,10 @@ import numpy as np
 import pytest
 
 from common.config import FovguardConfig, load_config
+from common.geometry import pair_state, wrap_angle
 from sim.kinematic import run_chain
 from sim.metrics import compute_metrics
+from sim.scenario import OvalRoute, initial_chain
 
 CFG = FovguardConfig()
 
@@ -92,3 +95,19 @@ def test_cli_compare_writes_metrics_and_plot(tmp_path):
             assert len(p["min_h"]) == 4 and len(p["rmse_L_m"]) == 3
     png = (out / "pairs.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
+@pytest.mark.parametrize("n", [2, 3, 10])
+def test_chain_starts_on_the_route_at_the_spacing(n):
+    sc, d = CFG.scenario, CFG.controller.d_m
+    route = OvalRoute(sc.route_straight_m, sc.route_radius_m)
+    poses = initial_chain(route, n, sc.initial_spacing_m, d, sc.leader_start_max_m)
+    assert len(poses) == n
+    for lead, fol in zip(poses, poses[1:]):
+        on = route.pose_at(route.project(fol.x, fol.y))
+        assert math.hypot(on.x - fol.x, on.y - fol.y) < 1e-9 and abs(wrap_angle(on.theta - fol.theta)) < 1e-9
+        st = pair_state(lead, fol, d)
+        assert st.L == pytest.approx(sc.initial_spacing_m, abs=1e-6)
+        assert abs(st.phi) < CFG.camera.psi_max_rad - CFG.cbf.margin_rad  # every leader starts well in view
+    straight = poses[: min(n, 3)]  # up to three robots: directly behind each other on the bottom straight
+    assert all(p.theta == 0.0 and p.y == pytest.approx(straight[0].y) for p in straight)

@@ -37,7 +37,7 @@ def _chain_along_route(world: World, s: float) -> list[Pose]:
 
 def test_both_worlds_render_frames_with_the_leader_in_view(worlds):
     for env, world in worlds.items():
-        world.set_poses(initial_chain(world.route, 3, CFG.scenario.initial_spacing_m, CFG.controller.d_m), stamp=1.5)
+        world.set_poses(initial_chain(world.route, 3, CFG.scenario.initial_spacing_m, CFG.controller.d_m, CFG.scenario.leader_start_max_m), stamp=1.5)
         for i in (1, 2):
             f = world.render(i)
             assert f.rgb.shape == (world.height, world.width, 3) and f.rgb.dtype == np.uint8
@@ -73,7 +73,7 @@ def test_night_world_is_far_darker_but_the_leader_stands_out(worlds):
 
 def test_truth_boxes_are_stale_until_rendered_and_bad_input_is_rejected(worlds):
     world = worlds["oval"]
-    world.set_poses(initial_chain(world.route, 3, CFG.scenario.initial_spacing_m, CFG.controller.d_m))
+    world.set_poses(initial_chain(world.route, 3, CFG.scenario.initial_spacing_m, CFG.controller.d_m, CFG.scenario.leader_start_max_m))
     world.render(1)
     assert world.rendered(1) and not world.rendered(2)
     assert frame_truth(world, CLASSES).boxes[2] is None
