@@ -179,7 +179,7 @@ class DistanceReading:
 
     L: float
     box: Box | None
-    status: str  # ok | reinit | track_lost | not_in_view | no_detection | no_depth | implausible
+    status: str  # ok | reinit | track_lost | not_in_view | no_detection | no_depth
     tracker_ms: float
     depth_ms: float
 
@@ -245,7 +245,7 @@ class DistanceEstimator:
                 if verdict == "ok":
                     self.last_L = L
                     return DistanceReading(L, box, "ok", 1e3 * t_track, 1e3 * t_depth)
-                failure = "track_lost" if verdict != "no_depth" else "no_depth"
+                failure = "track_lost"  # no depth on the box or implausible: the track no longer holds the leader
             self._drop()
         if not math.isfinite(phi_hint):
             return DistanceReading(math.nan, None, failure or "not_in_view", 1e3 * t_track, 1e3 * t_depth)
