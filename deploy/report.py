@@ -153,9 +153,10 @@ def _deg(x):
     return None if x is None else math.degrees(x)
 
 
-def _heatmap(values: np.ndarray, drops, lats, title: str, fmt: str, out: Path, cmap: str) -> None:
+def _heatmap(values: np.ndarray, drops, lats, title: str, fmt: str, out: Path, cmap: str, floor: float = 1e-9) -> None:
+    """Heat map of values over (drop, latency); the colour scale spans [0, max(values, floor)]."""
     fig, ax = plt.subplots(figsize=(6.0, 4.2))
-    top = max(float(np.nanmax(values)), 1e-9) if np.isfinite(values).any() else 1.0
+    top = max(float(np.nanmax(values)), floor) if np.isfinite(values).any() else 1.0
     im = ax.imshow(values, cmap=cmap, origin="lower", aspect="auto", vmin=0.0, vmax=top)
     ax.set_xticks(range(len(lats)), [f"{x:g}" for x in lats])
     ax.set_yticks(range(len(drops)), [f"{100 * x:g}" for x in drops])
@@ -223,7 +224,8 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
             err[i, j] = np.nanmean([s["rmse_L_m"] for s in pr["stages"]])
             modes = np.asarray(r.record["mode"])[:, 0]
             stale[i, j] = float(np.mean(np.isin(modes, ("stale_stop", "no_leader"))))
-    _heatmap(viol, drops, lats, "FOV violation steps (CBF, 2 robots)", ".0f", out / "fig_link_violations.png", "Reds")
+    _heatmap(viol, drops, lats, "FOV violation steps (CBF, 2 robots)", ".0f", out / "fig_link_violations.png", "Reds",
+             floor=1.0)
     _heatmap(err, drops, lats, "mean per-stage RMSE of L [m] (CBF, 2 robots)", ".3f", out / "fig_link_error.png", "Blues")
     md += ["## 5. Leader-state drop and latency (CBF, oval track, 2 robots)", "",
            "![violations](fig_link_violations.png) ![error](fig_link_error.png)", "",
@@ -245,7 +247,8 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
         r = rep.launch(f"chain-{n}", robots=n)
         rtf = r.metrics.get("realtime_factor") or math.nan
         wall_per_sim = 1.0 / rtf if rtf and rtf > 0 else math.nan
-        rows.append((n, wall_per_sim, wall_per_sim / n, r.metrics["pairs"][-1]["fov_violation_steps"]))
+        steps = [p["fov_violation_steps"] for p in r.metrics["pairs"]]
+        rows.append((n, wall_per_sim, wall_per_sim / n, steps[-1], sum(steps)))
     ns = np.array([r[0] for r in rows], float)
     ws = np.array([r[1] for r in rows], float)
     slope, icpt = np.polyfit(ns, ws, 1) if len(ns) >= 2 else (math.nan, math.nan)
@@ -262,9 +265,11 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     fig.savefig(out / "fig_chain_cost.png", dpi=110)
     plt.close(fig)
     md += ["## 6. Chain length (lockstep, CBF, oval track)", "", "![cost](fig_chain_cost.png)", "",
-           "| robots | wall s per sim s | wall s per sim s per robot | FOV violation steps, last pair |",
-           "| --- | --- | --- | --- |",
-           *[f"| {n} | {w:.3f} | {wr:.3f} | {v} |" for n, w, wr, v in rows], ""]
+           "| robots | wall s per sim s | wall s per sim s per robot | FOV violation steps, last pair | all pairs |",
+           "| --- | --- | --- | --- | --- |",
+           *[f"| {n} | {w:.3f} | {wr:.3f} | {v} | {va} |" for n, w, wr, v, va in rows], "",
+           "Wall time per simulated second is read off each run's real-time factor; runs that shared the "
+           "machine with other work read higher.", ""]
 
     # Provenance.
     elapsed = time.monotonic() - t_start
@@ -285,7 +290,8 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
         "baseline_violations": {k: [p["fov_violation_steps"] for p in v["baseline"].metrics["pairs"]] for k, v in summary.items()},
         "bearing_mae_deg": {"oval": mae_oval, "outdoor": mae_out},
         "link_violations": viol.tolist(), "drops": list(drops), "latencies_ms": list(lats),
-        "chain": [{"robots": n, "wall_per_sim_s": w, "per_robot": wr, "last_pair_violations": v} for n, w, wr, v in rows],
+        "chain": [{"robots": n, "wall_per_sim_s": w, "per_robot": wr, "last_pair_violations": v, "all_pairs_violations": va}
+                  for n, w, wr, v, va in rows],
         "filter": drive,
     }, indent=2))
     return path

@@ -56,6 +56,6 @@ def test_quick_report_cbf_keeps_the_leader_in_view(quick_report):
     assert s["quick"]
     assert s["cbf_violations"] == {"oval2": [0], "outdoor2": [0], "oval3": [0, 0]}
     assert all(v == 0 for row in s["link_violations"] for v in row)  # up to 30 % drop and 100 ms in --quick
-    assert [c["last_pair_violations"] for c in s["chain"]] == [0, 0]
+    assert [(c["last_pair_violations"], c["all_pairs_violations"]) for c in s["chain"]] == [(0, 0), (0, 0)]
     # the baseline runs go through the same pipeline and do lose the leader (stage 2 conflicts with the FOV)
     assert sum(s["baseline_violations"]["oval2"]) > 0
