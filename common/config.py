@@ -178,6 +178,8 @@ class PerceptionConfig(_Model):
     max_jump_m: float = Field(0.5, gt=0.0, le=10.0, description="larger frame-to-frame change of L = implausible")
     bearing_tol_classes: float = Field(3.0, gt=0.0, le=50.0, description="tracker box vs MLP bearing tolerance")
     lost_after_frames: int = Field(3, ge=1, le=1000, description="consecutive not-in-view frames that drop the track")
+    redetect_memory_frames: int = Field(15, ge=0, le=1000,
+                                        description="re-detection prefers the range measured this many frames ago or less")
     tracker_template_px: int = Field(48, ge=16, le=400, description="CSRT template size")
     tracker_scales: int = Field(5, ge=1, le=65, description="CSRT number of scales")
     tracker_color_names: bool = Field(False, description="CSRT colour-names features (HOG and grey always on)")

@@ -12,12 +12,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agents.perception.distance import (DistanceEstimator, Intrinsics, box_range, inner_box,
+from agents.perception.distance import (DistanceEstimator, Intrinsics, box_range, detect_leader, inner_box,
                                         sigma_clipped_mean)
 from agents.perception.drive import DriveSpec, drive, drive_scores
 from agents.perception.temporal import TemporalFilter
 from common.config import load_config
-from common.geometry import PairState, follower_pose_for, pair_state
+from common.geometry import PairState, Pose, follower_pose_for, pair_state
 from common.labels import BearingClasses
 from sim.world import World
 
@@ -122,3 +122,25 @@ def test_detection_at_fixed_geometries(env):
                 errors.append(abs(reading.L - L))
     assert np.mean(errors) < 0.05 and max(errors) < 0.12, errors
     assert cam.width == CFG.camera.width_px
+
+
+def test_redetection_continues_the_last_range_when_two_robots_stand_in_line():
+    """In a chain the robot ahead of the leader stands in the same strip, 1.6 m further, and
+    looks the same: re-detection must pick the one whose range continues the lost track."""
+    with World("oval", CFG, 3) as w:
+        follower = w.route.pose_at(2.0)
+        # leader (robot 1) 1.6 m ahead and a little left, robot 0 3.2 m ahead and a little right
+        fx, fy = follower.x + CFG.controller.d_m, follower.y
+        lead = Pose(fx + 1.6 + 0.1, fy + 0.10, 0.0)
+        ahead = Pose(fx + 3.2 + 0.1, fy - 0.15, 0.0)
+        w.set_poses([ahead, lead, follower])
+        frame = w.render(2)
+        cam = Intrinsics.for_frame(CFG.camera, CFG.camera.width_px, CFG.camera.height_px)
+        hint = 0.0  # the MLP's class centre can sit between the two
+        ranges = {}
+        for expect in (1.6, 3.2):
+            box = detect_leader(frame.depth, hint, cam, CFG.perception, (CFG.camera.depth_min_m, CFG.camera.depth_max_m),
+                                STRIP, expect_range_m=expect)
+            assert box is not None
+            ranges[expect] = box_range(frame.depth, box, cam, CFG.perception)[0]
+        assert abs(ranges[1.6] - 1.6) < 0.15 and abs(ranges[3.2] - 3.2) < 0.2, ranges

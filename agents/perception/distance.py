@@ -20,7 +20,8 @@ Corrections from the depth image to L:
 Initialisation and re-initialisation use no ground truth: the MLP's bearing picks a column
 strip, depth pixels that stand above the ground (height from depth and row) and are not
 taller than a robot form candidate clusters in range, and the cluster near that bearing
-whose pixel size fits a robot at its range becomes the box. A track is dropped, and reported,
+whose pixel size fits a robot at its range becomes the box (within redetect_memory_frames of
+the last measurement, the one whose range continues it is preferred). A track is dropped, and reported,
 when CSRT fails, the box leaves the frame, the inner box has too few depth pixels, the range
 leaves [D_min, D_max] or jumps by more than max_jump_m, the box's size does not fit a robot
 at that range, the box disagrees with the MLP bearing, or the MLP has seen no leader for
@@ -115,8 +116,11 @@ def _size_fits(box: Box, range_m: float, cam: Intrinsics, pc: PerceptionConfig) 
 
 
 def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: PerceptionConfig,
-                  depth_range: tuple[float, float], strip_rad: float) -> Box | None:
-    """Box of the robot-sized object standing near bearing phi_hint [rad], from depth alone."""
+                  depth_range: tuple[float, float], strip_rad: float, expect_range_m: float = math.nan) -> Box | None:
+    """Box of the robot-sized object standing near bearing phi_hint [rad], from depth alone.
+    With expect_range_m (the range [m] the last track measured, face offset removed) a candidate
+    is also scored by how far its range is from it, one unit per max_jump_m: in a chain the
+    robot ahead of the leader stands in the same strip, 1.6 m further, and looks the same."""
     rows = (np.arange(cam.height) + 0.5 - cam.height / 2.0)[:, None]
     with np.errstate(invalid="ignore"):
         height = cam.mount_height_m - rows * depth / cam.f  # height of each point above ground [m]
@@ -155,6 +159,8 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
             if not _size_fits(box, rng_m, cam, pc):
                 continue
             score = abs((x + w / 2.0) - u) / max(w, 1.0) + 0.05 * rng_m
+            if math.isfinite(expect_range_m):
+                score += abs(rng_m - expect_range_m) / pc.max_jump_m
             if score < best_score:
                 best, best_score = box, score
     return best
@@ -196,6 +202,13 @@ class DistanceEstimator:
         self.tracker: cv2.Tracker | None = None
         self.last_L = math.nan
         self.misses = 0
+        self.recent_L, self.recent_age = math.nan, 0  # last measured L [m], frames since (kept across a drop)
+
+    def _expected_range(self) -> float:
+        """Range [m] a re-detection should continue from, NaN when the last L is too old."""
+        if self.recent_age > self.pc.redetect_memory_frames:
+            return math.nan
+        return self.recent_L - self.pc.leader_face_offset_m
 
     @property
     def tracking(self) -> bool:
@@ -224,6 +237,7 @@ class DistanceEstimator:
         """Track and measure in one frame; phi_hint is the MLP bearing [rad], NaN = not in view."""
         h, w = depth.shape
         cam = Intrinsics.for_frame(self.cam_cfg, w, h)
+        self.recent_age += 1
         t_track = t_depth = 0.0
         failure = None
         if self.tracker is not None:
@@ -243,14 +257,15 @@ class DistanceEstimator:
                 t_depth += time.perf_counter() - t0
                 verdict = self._check(box, L, cam, phi_hint)
                 if verdict == "ok":
-                    self.last_L = L
+                    self.last_L = self.recent_L = L
+                    self.recent_age = 0
                     return DistanceReading(L, box, "ok", 1e3 * t_track, 1e3 * t_depth)
                 failure = "track_lost"  # no depth on the box or implausible: the track no longer holds the leader
             self._drop()
         if not math.isfinite(phi_hint):
             return DistanceReading(math.nan, None, failure or "not_in_view", 1e3 * t_track, 1e3 * t_depth)
         t0 = time.perf_counter()
-        box = detect_leader(depth, phi_hint, cam, self.pc, self.depth_range, self.strip_rad)
+        box = detect_leader(depth, phi_hint, cam, self.pc, self.depth_range, self.strip_rad, self._expected_range())
         t_track += time.perf_counter() - t0
         if box is None:
             return DistanceReading(math.nan, None, failure or "no_detection", 1e3 * t_track, 1e3 * t_depth)
@@ -264,4 +279,5 @@ class DistanceEstimator:
         self.tracker.init(rgb, (box[0], box[1], box[2] - box[0], box[3] - box[1]))
         t_track += time.perf_counter() - t0
         self.last_L, self.misses = L, 0
+        self.recent_L, self.recent_age = L, 0
         return DistanceReading(L, box, "reinit", 1e3 * t_track, 1e3 * t_depth)
