@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.control.cbf import FilterResult, Measurement, make_filter
+from agents.control.feedforward import LeaderInputFilter
 from agents.control.formation import FormationController
 from agents.perception.estimate import Estimator, PerceptionEstimate
 from common.config import FovguardConfig
@@ -73,6 +74,7 @@ class FollowerCore:
         self.stale_after_s = cfg.link.stale_after_s
         self.hold_lost_s = cfg.controller.hold_lost_s
         self.stop_ramp_s = cfg.controller.stop_ramp_s
+        self.feedforward = LeaderInputFilter(cfg.controller.leader_input_tau_s)
         self.last_u = np.zeros(2)
         self._last_seen_t: float | None = None
         self._stop_from: tuple[float, np.ndarray] | None = None  # (t, command) when stopping began
@@ -81,6 +83,7 @@ class FollowerCore:
         """Ramp the command that was running when stopping began linearly to zero."""
         if self._stop_from is None:
             self._stop_from = (t, self.last_u.copy())
+            self.feedforward.reset()  # resume from the fresh leader state, not the one before the stop
         t0, u0 = self._stop_from
         u = u0 * max(0.0, 1.0 - (t - t0) / self.stop_ramp_s)
         self.last_u = u
@@ -110,7 +113,7 @@ class FollowerCore:
         u_l = np.array([leader.v, leader.omega])
         alpha = alpha_from_bearing(theta_l, odom.theta, est.phi)
         meas = Measurement(est.L, alpha, est.phi)
-        nominal = self.controller.command(meas.L, meas.alpha, meas.phi, u_l, L_d, alpha_d)
+        nominal = self.controller.command(meas.L, meas.alpha, meas.phi, self.feedforward.update(t, u_l), L_d, alpha_d)
         result = self.filter.certify(nominal, meas, u_l)
         diag["alpha_est"] = alpha
         self.last_u = result.u

@@ -62,6 +62,10 @@ class ControllerConfig(_Model):
         2.0, ge=0.0, le=60.0, description="drive on the held estimate this long after losing the leader, then stop"
     )
     stop_ramp_s: float = Field(0.5, gt=0.0, le=10.0, description="time to ramp the command to zero when stopping")
+    leader_input_tau_s: float = Field(
+        0.6, ge=0.0, le=5.0,
+        description="time constant of the low-pass on the leader's command in the feedforward (0: raw, as the paper)",
+    )
 
 
 class CBFConfig(_Model):

@@ -76,6 +76,19 @@ def test_noise_on_measurements_keeps_the_cbf_safe():
     assert m["pairs"][0]["fov_violation_steps"] == 0
 
 
+def test_leader_input_filter_keeps_bearing_noise_from_growing_down_the_chain():
+    """The second pair's leader is a follower whose omega carries its bearing noise x L/d; with
+    the raw feedforward the last pair's stage-3 alpha settles far off, with the low-pass close."""
+    settled = {}
+    for tau in (0.0, FovguardConfig().controller.leader_input_tau_s):
+        cfg = load_config(None, {"estimator.noise_phi_std_rad": 0.01, "controller.leader_input_tau_s": tau})
+        m = compute_metrics(run_chain(cfg, 3, "cbf").arrays(), cfg, "cbf", "oracle", 3)
+        assert all(p["fov_violation_steps"] == 0 for p in m["pairs"])
+        settled[tau] = m["pairs"][1]["stages"][2]["settled_abs_alpha_rad"]
+    raw, filtered = settled.values()
+    assert filtered < np.radians(1.5) < np.radians(3.0) < raw
+
+
 def test_cli_compare_writes_metrics_and_plot(tmp_path):
     out = tmp_path / "run"
     r = subprocess.run(
