@@ -28,8 +28,11 @@ class CameraConfig(_Model):
     hfov_rad: float = Field(1.0472, gt=0.0, lt=math.pi, description="horizontal field of view 2*psi_max")
     depth_min_m: float = Field(0.6, gt=0.0, description="D_min: closest valid depth return")
     depth_max_m: float = Field(8.0, gt=0.0, description="D_max: farthest valid depth return")
-    width_px: int = Field(320, ge=16, le=1920)
-    height_px: int = Field(240, ge=16, le=1080)
+    width_px: int = Field(
+        160, ge=16, le=1920,
+        description="published frame (the Astra's QQVGA mode): the MLP's own input size, a third of 320x240's render cost",
+    )
+    height_px: int = Field(120, ge=16, le=1080)
     rate_hz: float = Field(30.0, gt=0.0, le=120.0)
     mount_height_m: float = Field(0.12, ge=0.0, le=1.0, description="optical centre above ground")
     depth_noise_std_m: float = Field(0.0, ge=0.0, le=0.5)
@@ -186,6 +189,9 @@ class PerceptionConfig(_Model):
                                         description="re-detection prefers the range measured this many frames ago or less")
     tracker_template_px: int = Field(48, ge=16, le=400, description="CSRT template size")
     tracker_scales: int = Field(5, ge=1, le=65, description="CSRT number of scales")
+    tracker_width_px: int = Field(
+        320, ge=16, le=1920, description="CSRT sees the frame enlarged by a whole factor to at least this width"
+    )
     tracker_color_names: bool = Field(False, description="CSRT colour-names features (HOG and grey always on)")
     int8_inference: bool = Field(True, description="dynamic int8 quantisation of the MLP at inference")
 

@@ -67,6 +67,7 @@ class Reporter:
         self.duration = self.cfg.scenario.duration_s
         self.log: list[str] = []
         self.runs: dict[tuple, Run] = {}  # one run per distinct setting (run 1's CBF is also a link and a chain cell)
+        self.aliases: dict[str, str] = {}  # name asked for -> the run of the same setting that answers it
 
     def launch(self, name: str, *, env="oval", robots=2, controller="cbf", estimator="learned",
                drop=0.0, latency_ms=0.0) -> Run:
@@ -74,6 +75,7 @@ class Reporter:
         not run again, and with --reuse a complete run on disk is read instead of rerun."""
         key = (env, robots, controller, estimator, float(drop), float(latency_ms))
         if key in self.runs:
+            self.aliases[name] = self.runs[key].name
             return self.runs[key]
         d = self.out / "runs" / name
         cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", str(robots), "--env", env,
@@ -280,7 +282,8 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
            + (" (--quick)" if quick else ""),
            f"- regenerate: `fovguard report --out {out}{' --quick' if quick else ''} --model {model}`",
            "", "Runs (each with metrics.json, record.npz, pairs.png, run.rrd under runs/):", "",
-           *[f"- `{c}`" for c in rep.log], ""]
+           *[f"- `{c}`" for c in rep.log], "",
+           *[f"`{a}` has the setting of `{r}` and is that run (runs/{r})." for a, r in rep.aliases.items()], ""]
     path = out / "report.md"
     path.write_text("\n".join(md))
     summary = {"oval2": oval2, "outdoor2": outdoor2, "oval3": oval3}

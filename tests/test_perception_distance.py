@@ -12,8 +12,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agents.perception.distance import (DistanceEstimator, Intrinsics, box_range, detect_leader, inner_box,
-                                        sigma_clipped_mean)
+from agents.perception.distance import (DistanceEstimator, Intrinsics, ScaledTracker, box_range, detect_leader,
+                                        inner_box, sigma_clipped_mean)
 from agents.perception.drive import DriveSpec, drive, drive_scores
 from agents.perception.temporal import TemporalFilter
 from common.config import load_config
@@ -98,6 +98,33 @@ def test_tracks_leader_and_reports_loss(oval_world):
     after = np.arange(len(gone)) > np.flatnonzero(gone)[-1]
     assert "reinit" in set(r["status"][after])
     assert np.mean(r["status"][after] == "ok") > 0.8
+
+
+def test_scaled_tracker_is_csrt_on_the_enlarged_frame_in_frame_pixels(oval_world):
+    """A 160 px frame is tracked as CSRT tracks it enlarged to 320 px; boxes come back halved."""
+    import cv2
+
+    from agents.perception.distance import make_tracker
+
+    route, frames, box = oval_world.route, [], None
+    for j in range(15):
+        leader = route.pose_at(0.01 * j + 1.6)
+        oval_world.set_poses([leader, follower_pose_for(leader, PairState(1.5, 0.1 * math.sin(0.05 * j), 0.0),
+                                                        CFG.controller.d_m)])
+        frames.append(oval_world.render(1, 160, 120).rgb)
+        box = box or oval_world.leader_box(1)
+    scaled = ScaledTracker(CFG.perception, frames[0], box)
+    assert scaled.k == 2
+    plain = make_tracker(CFG.perception)
+    big = [cv2.resize(f, (320, 240), interpolation=cv2.INTER_LINEAR) for f in frames]
+    plain.init(big[0], tuple(2 * v for v in (box[0], box[1], box[2] - box[0], box[3] - box[1])))
+    for f, b in zip(frames[1:], big[1:]):
+        ok_s, xywh_s = scaled.update(f)
+        ok_p, xywh_p = plain.update(b)
+        assert ok_s == ok_p
+        np.testing.assert_allclose(xywh_s, np.asarray(xywh_p) / 2.0)
+    one = ScaledTracker(CFG.perception, cv2.resize(frames[0], (320, 240)), tuple(2 * v for v in box))
+    assert one.k == 1
 
 
 @pytest.mark.parametrize("env", ["oval", "outdoor"])

@@ -23,7 +23,7 @@ D = CFG.controller.d_m
 
 @pytest.fixture(scope="module")
 def world():
-    with World("oval", CFG, 2) as w:  # native camera resolution (320x240)
+    with World("oval", CFG, 2) as w:  # native camera resolution
         yield w
 
 

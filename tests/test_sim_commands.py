@@ -7,7 +7,10 @@ import json
 import cv2
 import pytest
 
+from common.config import FovguardConfig
 from deploy.cli import main
+
+CFG_CAM = FovguardConfig().camera
 
 
 def test_dataset_rejects_bad_input_with_one_line(tmp_path, capsys):
@@ -34,4 +37,4 @@ def test_bench_render_prints_the_documented_keys(capsys):
     out = json.loads(capsys.readouterr().out)
     for key in ("fps_88", "fps_native", "native_resolution", "dataset_images_per_s"):
         assert key in out
-    assert out["fps_88"] > 0 and out["fps_native"] > 0 and out["native_resolution"] == [320, 240]
+    assert out["fps_88"] > 0 and out["fps_native"] > 0 and out["native_resolution"] == [CFG_CAM.width_px, CFG_CAM.height_px]

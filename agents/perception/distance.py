@@ -168,15 +168,41 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
 
 def make_tracker(pc: PerceptionConfig) -> cv2.Tracker:
     """CSRT tracker with the project's speed settings (48 px template, 5 scales, HOG and grey
-    features without colour names, no segmentation mask): about 3.6 ms per 320x240 frame on
-    one core instead of 17-26 ms with OpenCV's defaults, and the same distance error on a
-    rendered drive (bench perception; the leader is a small rigid box, the scale changes slowly)."""
+    features without colour names, no segmentation mask): about 3.6 ms per frame on one core
+    instead of 17-26 ms with OpenCV's defaults, and the same distance error on a rendered drive
+    (bench perception; the leader is a small rigid box, the scale changes slowly)."""
     params = cv2.TrackerCSRT_Params()
     params.template_size = float(pc.tracker_template_px)
     params.number_of_scales = int(pc.tracker_scales)
     params.use_color_names = bool(pc.tracker_color_names)
     params.use_segmentation = False
     return cv2.TrackerCSRT.create(params)
+
+
+class ScaledTracker:
+    """CSRT on the frame enlarged k times (k = ceil(tracker_width_px / frame width)), boxes in
+    the frame's own pixels.
+
+    CSRT picks its HOG cell size from the initial box's area, ceil(area / 400 px^2) capped at 4,
+    so in a small frame the leader's box gets small cells and many more features: at 160x120 the
+    tracker took 13 ms a frame against 3.7 ms on the same drive at 320x240 (bench perception).
+    Enlarged to 320 px (linear interpolation, 0.1 ms) it tracks as it did at 320x240."""
+
+    def __init__(self, pc: PerceptionConfig, rgb: np.ndarray, box: Box) -> None:
+        self.k = max(1, math.ceil(pc.tracker_width_px / rgb.shape[1]))
+        self._csrt = make_tracker(pc)
+        k = self.k
+        self._csrt.init(self._scaled(rgb), (k * box[0], k * box[1], k * (box[2] - box[0]), k * (box[3] - box[1])))
+
+    def _scaled(self, rgb: np.ndarray) -> np.ndarray:
+        if self.k == 1:
+            return rgb
+        return cv2.resize(rgb, (self.k * rgb.shape[1], self.k * rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
+
+    def update(self, rgb: np.ndarray) -> tuple[bool, tuple[float, float, float, float]]:
+        """(found, (x, y, w, h)) in the frame's pixels."""
+        ok, xywh = self._csrt.update(self._scaled(rgb))
+        return ok, tuple(v / self.k for v in xywh)
 
 
 @dataclass(frozen=True)
@@ -199,8 +225,7 @@ class DistanceEstimator:
         self.reset()
 
     def reset(self) -> None:
-        self.tracker: cv2.Tracker | None = None
-        self.last_L = math.nan
+        self.tracker: ScaledTracker | None = None
         self.misses = 0
         self.recent_L, self.recent_age = math.nan, 0  # last measured L [m], frames since (kept across a drop)
 
@@ -215,7 +240,7 @@ class DistanceEstimator:
         return self.tracker is not None
 
     def _drop(self) -> None:
-        self.tracker, self.last_L, self.misses = None, math.nan, 0
+        self.tracker, self.misses = None, 0
 
     def _check(self, box: Box, L: float, cam: Intrinsics, phi_hint: float) -> str:
         """'ok' or why the measurement is not believable."""
@@ -223,7 +248,7 @@ class DistanceEstimator:
             return "no_depth"
         if not self.depth_range[0] <= L - self.pc.leader_face_offset_m <= self.depth_range[1]:
             return "implausible"
-        if math.isfinite(self.last_L) and abs(L - self.last_L) > self.pc.max_jump_m:
+        if self.tracker is not None and abs(L - self.recent_L) > self.pc.max_jump_m:  # a held track jumped
             return "implausible"
         if not _size_fits(box, L - self.pc.leader_face_offset_m, cam, self.pc):
             return "implausible"
@@ -245,7 +270,7 @@ class DistanceEstimator:
             ok, xywh = self.tracker.update(rgb)
             t_track += time.perf_counter() - t0
             self.misses = 0 if math.isfinite(phi_hint) else self.misses + 1
-            box = (int(xywh[0]), int(xywh[1]), int(xywh[0] + xywh[2]), int(xywh[1] + xywh[3]))
+            box = (round(xywh[0]), round(xywh[1]), round(xywh[0] + xywh[2]), round(xywh[1] + xywh[3]))
             visible = (min(box[2], w) - max(box[0], 0)) * (min(box[3], h) - max(box[1], 0))
             if not ok or visible < 0.5 * max(xywh[2] * xywh[3], 1) or box[2] <= box[0] or box[3] <= box[1]:
                 failure = "track_lost"
@@ -257,8 +282,7 @@ class DistanceEstimator:
                 t_depth += time.perf_counter() - t0
                 verdict = self._check(box, L, cam, phi_hint)
                 if verdict == "ok":
-                    self.last_L = self.recent_L = L
-                    self.recent_age = 0
+                    self.recent_L, self.recent_age = L, 0
                     return DistanceReading(L, box, "ok", 1e3 * t_track, 1e3 * t_depth)
                 failure = "track_lost"  # no depth on the box or implausible: the track no longer holds the leader
             self._drop()
@@ -275,9 +299,8 @@ class DistanceEstimator:
         if self._check(box, L, cam, phi_hint) != "ok":
             return DistanceReading(math.nan, box, failure or "no_depth", 1e3 * t_track, 1e3 * t_depth)
         t0 = time.perf_counter()
-        self.tracker = make_tracker(self.pc)
-        self.tracker.init(rgb, (box[0], box[1], box[2] - box[0], box[3] - box[1]))
+        self.tracker = ScaledTracker(self.pc, rgb, box)
         t_track += time.perf_counter() - t0
-        self.last_L, self.misses = L, 0
+        self.misses = 0
         self.recent_L, self.recent_age = L, 0
         return DistanceReading(L, box, "reinit", 1e3 * t_track, 1e3 * t_depth)

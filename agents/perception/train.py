@@ -99,7 +99,7 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
             bar = tqdm(loader, desc=f"epoch {epoch + 1}/{opts.epochs}", disable=not opts.progress, leave=False)
             for x, y, phi in bar:
                 optim.zero_grad(set_to_none=True)
-                target = torch.from_numpy(classes.soft_targets(y.numpy(), phi, opts.label_sigma)) if opts.label_sigma > 0 else y
+                target = torch.from_numpy(classes.soft_targets(y.numpy(), phi, opts.label_sigma))  # one-hot at sigma 0
                 loss = torch.nn.functional.cross_entropy(model(x), target)
                 loss.backward()
                 optim.step()

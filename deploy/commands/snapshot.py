@@ -58,9 +58,10 @@ def run(args: argparse.Namespace) -> int:
         truth = frame_truth(world, classes)
         mlp_in = to_model_input(world.render(1, cam.mlp_width_px, cam.mlp_height_px).rgb, cfg.estimator.image_size_px)
     st, box = truth.pairs[1], truth.boxes[1]
-    view = cv2.resize(native, (2 * native.shape[1], 2 * native.shape[0]), interpolation=cv2.INTER_NEAREST)
+    k = max(1, round(480 / native.shape[0]))  # pixels shown as k x k blocks, about 480 px tall
+    view = cv2.resize(native, (k * native.shape[1], k * native.shape[0]), interpolation=cv2.INTER_NEAREST)
     if box is not None:
-        x0, y0, x1, y1 = (2 * v for v in box)
+        x0, y0, x1, y1 = (k * v for v in box)
         cv2.rectangle(view, (x0, y0), (x1 - 1, y1 - 1), (0, 255, 0), 1)
     side = cv2.resize(mlp_in, (view.shape[0], view.shape[0]), interpolation=cv2.INTER_NEAREST)
     panel = np.hstack([view, np.full((view.shape[0], 8, 3), 255, np.uint8), side])
