@@ -18,7 +18,7 @@ from agents.perception.oracle import OracleEstimator
 from common.config import FovguardConfig
 from common.geometry import Pose, pair_state
 from common.link import LinkImpairment
-from sim.scenario import OvalRoute, initial_chain
+from sim.scenario import OvalRoute, start_poses
 from sim.unicycle import clip_command, integrate_unicycle
 
 
@@ -62,7 +62,7 @@ def run_chain(
         raise ValueError("a chain needs at least 2 robots")
     sc, d, dt = cfg.scenario, cfg.controller.d_m, cfg.sim.dt_s
     route = route or OvalRoute(sc.route_straight_m, sc.route_radius_m)
-    poses = initial_chain(route, n_robots, sc.initial_spacing_m, d, sc.leader_start_max_m)
+    poses = start_poses(cfg, route, n_robots)
     leader = LeaderCore(cfg, route)
     est_cfg = cfg.estimator
     oracles = [

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import ScenarioConfig, Stage
+from common.config import FovguardConfig, ScenarioConfig, Stage
 from common.geometry import Pose, front_point, wrap_angle
 
 
@@ -147,3 +147,9 @@ def initial_chain(route: OvalRoute, n_robots: int, spacing_m: float, d: float, s
         s -= hi
         poses.append(route.pose_at(s))
     return poses
+
+
+def start_poses(cfg: FovguardConfig, route: OvalRoute, n_robots: int) -> list[Pose]:
+    """initial_chain with the configured spacing, front-point offset and leader start."""
+    sc = cfg.scenario
+    return initial_chain(route, n_robots, sc.initial_spacing_m, cfg.controller.d_m, sc.leader_start_max_m)

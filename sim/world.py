@@ -22,7 +22,7 @@ from common.geometry import Pose
 from sim import plane_guard
 from sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
 from sim.robot import build_robot, faces_at, hide, place
-from sim.scenario import OvalRoute, initial_chain
+from sim.scenario import OvalRoute, start_poses
 from sim.unicycle import clip_command, integrate_unicycle
 from sim.worlds import build_world
 from sim.worlds.scene import Builder, WorldSpec
@@ -103,7 +103,7 @@ class World:
         self._last: list[RawImage | None] = [None] * n_robots
         self._fresh = [False] * n_robots  # last frame of robot i shows the current poses
         self._poses: list[Pose] = []
-        self.set_poses(initial_chain(self.route, n_robots, cfg.scenario.initial_spacing_m, cfg.controller.d_m, cfg.scenario.leader_start_max_m))
+        self.set_poses(start_poses(cfg, self.route, n_robots))
 
     @property
     def n_robots(self) -> int:

@@ -10,7 +10,7 @@ import pytest
 from common.config import load_config
 from common.geometry import Pose
 from common.labels import BearingClasses
-from sim.scenario import initial_chain
+from sim.scenario import start_poses
 from sim.truth import frame_truth
 from sim.world import World, min_visible_px
 
@@ -37,7 +37,7 @@ def _chain_along_route(world: World, s: float) -> list[Pose]:
 
 def test_both_worlds_render_frames_with_the_leader_in_view(worlds):
     for env, world in worlds.items():
-        world.set_poses(initial_chain(world.route, 3, CFG.scenario.initial_spacing_m, CFG.controller.d_m, CFG.scenario.leader_start_max_m), stamp=1.5)
+        world.set_poses(start_poses(CFG, world.route, 3), stamp=1.5)
         for i in (1, 2):
             f = world.render(i)
             assert f.rgb.shape == (world.height, world.width, 3) and f.rgb.dtype == np.uint8
@@ -73,7 +73,7 @@ def test_night_world_is_far_darker_but_the_leader_stands_out(worlds):
 
 def test_truth_boxes_are_stale_until_rendered_and_bad_input_is_rejected(worlds):
     world = worlds["oval"]
-    world.set_poses(initial_chain(world.route, 3, CFG.scenario.initial_spacing_m, CFG.controller.d_m, CFG.scenario.leader_start_max_m))
+    world.set_poses(start_poses(CFG, world.route, 3))
     world.render(1)
     assert world.rendered(1) and not world.rendered(2)
     assert frame_truth(world, CLASSES).boxes[2] is None

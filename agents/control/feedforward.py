@@ -29,11 +29,11 @@ class LeaderInputFilter:
     def update(self, t: float, u: np.ndarray) -> np.ndarray:
         """Filtered [v m/s, omega rad/s] at run time t [s] for the leader command u."""
         u = np.asarray(u, float)
-        if self._x is None or self._t is None or self.tau_s == 0.0:
-            self._x = u.copy()
+        if self._t is None or self.tau_s == 0.0:
+            self._x, self._t = u.copy(), t
         elif t > self._t:
             self._x = self._x + (1.0 - math.exp(-(t - self._t) / self.tau_s)) * (u - self._x)
-        self._t = t if self._t is None else max(self._t, t)
+            self._t = t
         return self._x.copy()
 
     def reset(self) -> None:
