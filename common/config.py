@@ -194,6 +194,10 @@ class PerceptionConfig(_Model):
     )
     tracker_color_names: bool = Field(False, description="CSRT colour-names features (HOG and grey always on)")
     int8_inference: bool = Field(True, description="dynamic int8 quantisation of the MLP at inference")
+    concurrent_tracker: bool = Field(
+        False, description="the CSRT step on a second thread while the MLP runs (same results): pays when the "
+        "robot process has a spare core, not with three processes on two cores"
+    )
 
 
 class SimConfig(_Model):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.perception.drive import DriveSpec, drive, drive_scores
+from agents.perception.drive import DriveSpec, drive, drive_scores, drive_states
 from agents.perception.estimate import PerceptionEstimate
 from agents.perception.estimator import LearnedEstimator
 from agents.perception.mlp import BearingMLP
@@ -73,6 +73,44 @@ def test_bad_frames_are_counted_not_crashing(untrained_model, frame):
         e = est.estimate(*bad)
         assert e.status == "bad_frame" and not e.in_view and math.isnan(e.phi_raw)
     assert est.bad_frames == 4
+
+
+@pytest.fixture(scope="module")
+def straight_ahead_model(tmp_path_factory):
+    """A BearingMLP that always answers the centre class (phi = 0): zero weights, one bias."""
+    path = tmp_path_factory.mktemp("est") / "ahead.pt"
+    model = BearingMLP(88, 22)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.zero_()
+        model.net[-1].bias[10] = 5.0
+    save_model(path, model, settings_from_config(CFG), {"note": "constant centre class"})
+    return path
+
+
+def test_concurrent_tracker_gives_the_sequential_results(straight_ahead_model):
+    """The CSRT step on its own thread changes when it runs, not what the estimator returns."""
+    spec = DriveSpec(n_frames=60, seed=4, alpha_amp_rad=0.2, phi_amp_rad=0.05, L_range_m=(1.2, 2.5))
+    frames = []
+    with World("oval", CFG, 2) as w:
+        for k, state in enumerate(drive_states(spec)):
+            leader = w.route.pose_at(spec.leader_speed_mps * k * spec.dt_s)
+            w.set_poses([leader, follower_pose_for(leader, state, CFG.controller.d_m)])
+            f = w.render(1)
+            frames.append((f.rgb, f.depth))
+    runs = {}
+    for concurrent in (False, True):
+        cfg = load_config(overrides={"perception.concurrent_tracker": concurrent})
+        est = LearnedEstimator(straight_ahead_model, cfg, torch_threads=None)
+        assert (est._worker is not None) == concurrent
+        runs[concurrent] = [est.estimate(rgb, depth) for rgb, depth in frames]
+        est.close()
+    seq, conc = runs[False], runs[True]
+    assert sum(e.status == "ok" for e in seq) > 40  # a held track: the concurrent path ran
+    assert [e.status for e in conc] == [e.status for e in seq]
+    assert [e.box for e in conc] == [e.box for e in seq]
+    np.testing.assert_array_equal([e.L_raw for e in conc], [e.L_raw for e in seq])
+    np.testing.assert_array_equal([e.phi for e in conc], [e.phi for e in seq])
 
 
 @pytest.mark.slow

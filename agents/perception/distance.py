@@ -206,6 +206,15 @@ class ScaledTracker:
 
 
 @dataclass(frozen=True)
+class TrackStep:
+    """One CSRT update: found, box (x, y, w, h) in frame pixels, milliseconds it took."""
+
+    found: bool
+    xywh: tuple[float, float, float, float]
+    ms: float
+
+
+@dataclass(frozen=True)
 class DistanceReading:
     """One frame's distance step: L [m] (NaN when not measured), box, status, timings [ms]."""
 
@@ -258,17 +267,29 @@ class DistanceEstimator:
                 return "implausible"
         return "ok"
 
-    def update(self, rgb: np.ndarray, depth: np.ndarray, phi_hint: float) -> DistanceReading:
-        """Track and measure in one frame; phi_hint is the MLP bearing [rad], NaN = not in view."""
+    def track(self, rgb: np.ndarray) -> TrackStep | None:
+        """The CSRT step of the held track on this frame (None without a track). It needs no
+        bearing, so it can run while the MLP classifies the same frame (LearnedEstimator);
+        pass the result to update()."""
+        if self.tracker is None:
+            return None
+        t0 = time.perf_counter()
+        ok, xywh = self.tracker.update(rgb)
+        return TrackStep(ok, xywh, 1e3 * (time.perf_counter() - t0))
+
+    def update(self, rgb: np.ndarray, depth: np.ndarray, phi_hint: float, step: TrackStep | None = None) -> DistanceReading:
+        """Track and measure in one frame; phi_hint is the MLP bearing [rad], NaN = not in view.
+        step: this frame's track(rgb) when it was already run, else update runs it."""
         h, w = depth.shape
         cam = Intrinsics.for_frame(self.cam_cfg, w, h)
         self.recent_age += 1
         t_track = t_depth = 0.0
         failure = None
-        if self.tracker is not None:
-            t0 = time.perf_counter()
-            ok, xywh = self.tracker.update(rgb)
-            t_track += time.perf_counter() - t0
+        if step is None:
+            step = self.track(rgb)
+        if step is not None:
+            ok, xywh = step.found, step.xywh
+            t_track += 1e-3 * step.ms
             self.misses = 0 if math.isfinite(phi_hint) else self.misses + 1
             box = (round(xywh[0]), round(xywh[1]), round(xywh[0] + xywh[2]), round(xywh[1] + xywh[3]))
             visible = (min(box[2], w) - max(box[0], 0)) * (min(box[3], h) - max(box[1], 0))

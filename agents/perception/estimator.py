@@ -7,6 +7,11 @@ and measures L_raw (NaN when lost). Each filter takes its own measurement when t
 and otherwise holds its last value (paper.md decision); in_view is True only when both were
 measured. No ground truth is used.
 
+Concurrency (perception.concurrent_tracker): the CSRT update of a held track needs no bearing,
+so it runs on one worker thread while the MLP classifies the frame on the caller's; both
+release the GIL, and with a free core a frame costs max(MLP, tracker) instead of their sum.
+The results are those of the sequential order (the track step comes first in both).
+
 Threads: with torch_threads=1 (the default) the constructor calls torch.set_num_threads(1)
 and cv2.setNumThreads(1): process-wide settings, meant for the robot process (one follower
 per process). Pass torch_threads=None to leave both untouched (tests, several estimators in
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -50,6 +56,14 @@ class LearnedEstimator:
         self.phi_filter = TemporalFilter(cfg.estimator.k_f)
         self.L_filter = TemporalFilter(cfg.estimator.k_f)
         self.bad_frames = 0  # frames refused as malformed
+        self._worker = (ThreadPoolExecutor(1, thread_name_prefix="csrt")
+                        if cfg.perception.concurrent_tracker else None)
+
+    def close(self) -> None:
+        """Stop the tracker thread (idempotent)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
+            self._worker = None
 
     def reset(self) -> None:
         """Forget the track and the filter states (e.g. a new run)."""
@@ -77,9 +91,11 @@ class LearnedEstimator:
             self.bad_frames += 1
             return PerceptionEstimate(self.phi_filter.value, self.L_filter.value, math.nan, math.nan, False,
                                       0.0, None, "bad_frame", {"mlp": 0.0, "tracker": 0.0, "depth": 0.0, "total": 0.0})
+        pending = (self._worker.submit(self.distance.track, rgb)
+                   if self._worker is not None and self.distance.tracking else None)
         reading = self.bearing.read(rgb)
         t1 = time.perf_counter()
-        dist = self.distance.update(rgb, depth, reading.phi)
+        dist = self.distance.update(rgb, depth, reading.phi, pending.result() if pending is not None else None)
         phi = self.phi_filter.update(reading.phi)
         L = self.L_filter.update(dist.L)
         in_view = math.isfinite(reading.phi) and math.isfinite(dist.L)

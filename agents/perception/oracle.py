@@ -55,3 +55,6 @@ class OracleEstimator:
         self.f_L.reset()
         self.f_phi.reset()
         self._truth = None
+
+    def close(self) -> None:
+        """Nothing to release (no threads, no files)."""

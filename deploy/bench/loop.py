@@ -3,7 +3,8 @@
 1. A local real-time run (`fovguard launch`, no recording): e2e_ms {p50, p99} from a camera
    frame's publication to the arrival at the simulator of the command that answers it (one
    clock), skipped_frames (frames the agents replaced before processing them), realtime_factor
-   (simulated seconds / wall seconds).
+   (simulated seconds / wall seconds), and per follower where the time goes: compute (frame
+   received -> command published) and, inside it, the estimator's estimate() call.
 2. bus_over_raw: for the same camera payload, median latency of Bus.publish -> decoded,
    validated handler over median latency of a raw Zenoh put -> callback, both over loopback
    sessions in this process, measured interleaved so that machine noise hits both alike.
@@ -123,6 +124,9 @@ def run(args: argparse.Namespace) -> dict:
         "estimator": args.estimator,
         "camera": {"width_px": cam.width_px, "height_px": cam.height_px, "rate_hz": cam.rate_hz},
         "fov_violation_steps": [p["fov_violation_steps"] for p in m["pairs"]],
+        "followers_ms": {name: {k: round(c[k], 2) for k in ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms",
+                                                              "estimate_p99_ms") if k in c}
+                         for name, c in sorted(m["counters"].items()) if name.startswith("robot/") and name != "robot/0"},
         "completed": m["completed"],
         "goals": {"e2e_p50_ms": 15.0, "e2e_p99_ms": 40.0, "skipped_frames": 0, "realtime_factor_min": 0.98,
                   "bus_over_raw_max": 1.2},

@@ -3,8 +3,9 @@
 Frames of a rendered drive (oval world, leader in and out of view) are rendered first, then
 the estimator runs over them twice (warm-up, timed); rendering is not timed. Prints median
 and p99 milliseconds of the bearing MLP, the tracker (CSRT update, detection and
-re-initialisation), the depth step and the whole estimate() call, and, side by side in the
-same run, the MLP with float32 weights instead of int8.
+re-initialisation), the depth step and the whole estimate() call on one thread, and, side by
+side in the same run, the MLP with float32 weights instead of int8 and the whole call with the
+tracker on its own thread (perception.concurrent_tracker, for a robot process with a spare core).
 """
 
 from __future__ import annotations
@@ -44,7 +45,17 @@ def run(args: argparse.Namespace) -> dict:
     if args.frames < 10:
         raise UsageError("--frames must be at least 10")
     cfg = load_config(args.config)
-    est = LearnedEstimator(args.model, cfg, torch_threads=1)  # one thread: torch and OpenCV
+
+    def estimator(concurrent: bool) -> LearnedEstimator:
+        c = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={"concurrent_tracker": concurrent})})
+        return LearnedEstimator(args.model, c, torch_threads=1)  # one torch and one OpenCV thread
+
+    def timed(est: LearnedEstimator) -> list:
+        for rgb, depth in frames[:20]:  # warm-up
+            est.estimate(rgb, depth)
+        est.reset()
+        return [est.estimate(rgb, depth) for rgb, depth in frames]
+
     spec = DriveSpec(n_frames=args.frames, seed=3)
     frames = []
     with World(args.env, cfg, 2) as world:
@@ -53,16 +64,13 @@ def run(args: argparse.Namespace) -> dict:
             world.set_poses([leader, follower_pose_for(leader, state, cfg.controller.d_m)])
             f = world.render(1)
             frames.append((f.rgb, f.depth))
-    for rgb, depth in frames[:20]:
-        est.estimate(rgb, depth)
-    est.reset()
-    t = {"mlp": [], "tracker": [], "depth": [], "total": []}
-    in_view = 0
-    for rgb, depth in frames:
-        e = est.estimate(rgb, depth)
-        in_view += e.in_view
-        for k in t:
-            t[k].append(e.timings_ms[k])
+    est = estimator(False)
+    runs = timed(est)
+    t = {k: [e.timings_ms[k] for e in runs] for k in ("mlp", "tracker", "depth", "total")}
+    in_view = sum(e.in_view for e in runs)
+    concurrent = estimator(True)
+    concurrent_ms = [e.timings_ms["total"] for e in timed(concurrent)]
+    concurrent.close()
     fp32 = BearingEstimator(est.bearing_model, est.classes, int8=False, mlp_size=est.bearing.mlp_size)
     fp32_ms = []
     for rgb, _ in frames:
@@ -75,6 +83,7 @@ def run(args: argparse.Namespace) -> dict:
         "depth_ms": _stats(t["depth"]),
         "total_ms": _stats(t["total"]),
         "mlp_fp32_ms": _stats(fp32_ms),
+        "total_concurrent_tracker_ms": _stats(concurrent_ms),
         "int8": cfg.perception.int8_inference,
         "frames": len(frames),
         "in_view_frames": int(in_view),
