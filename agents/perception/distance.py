@@ -220,7 +220,7 @@ class DistanceReading:
 
     L: float
     box: Box | None
-    status: str  # ok | reinit | track_lost | not_in_view | no_detection | no_depth
+    status: str  # ok | reinit | track_lost | not_in_view | no_detection | no_depth | implausible
     tracker_ms: float
     depth_ms: float
 
@@ -277,7 +277,8 @@ class DistanceEstimator:
         ok, xywh = self.tracker.update(rgb)
         return TrackStep(ok, xywh, 1e3 * (time.perf_counter() - t0))
 
-    def update(self, rgb: np.ndarray, depth: np.ndarray, phi_hint: float, step: TrackStep | None = None) -> DistanceReading:
+    def update(self, rgb: np.ndarray, depth: np.ndarray, phi_hint: float,
+               step: TrackStep | None = None) -> DistanceReading:
         """Track and measure in one frame; phi_hint is the MLP bearing [rad], NaN = not in view.
         step: this frame's track(rgb) when it was already run, else update runs it."""
         h, w = depth.shape
@@ -317,8 +318,9 @@ class DistanceEstimator:
         t0 = time.perf_counter()
         L, _ = box_range(depth, box, cam, self.pc)
         t_depth += time.perf_counter() - t0
-        if self._check(box, L, cam, phi_hint) != "ok":
-            return DistanceReading(math.nan, box, failure or "no_depth", 1e3 * t_track, 1e3 * t_depth)
+        verdict = self._check(box, L, cam, phi_hint)
+        if verdict != "ok":  # no_depth | implausible
+            return DistanceReading(math.nan, box, failure or verdict, 1e3 * t_track, 1e3 * t_depth)
         t0 = time.perf_counter()
         self.tracker = ScaledTracker(self.pc, rgb, box)
         t_track += time.perf_counter() - t0

@@ -26,6 +26,7 @@ from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera
 
+FOLLOWER_TIMINGS = ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms", "estimate_p99_ms")
 HELP = "real-time 3-robot loop: e2e latency, skipped frames, real-time factor, bus overhead vs raw Zenoh"
 
 
@@ -124,8 +125,7 @@ def run(args: argparse.Namespace) -> dict:
         "estimator": args.estimator,
         "camera": {"width_px": cam.width_px, "height_px": cam.height_px, "rate_hz": cam.rate_hz},
         "fov_violation_steps": [p["fov_violation_steps"] for p in m["pairs"]],
-        "followers_ms": {name: {k: round(c[k], 2) for k in ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms",
-                                                              "estimate_p99_ms") if k in c}
+        "followers_ms": {name: {k: round(c[k], 2) for k in FOLLOWER_TIMINGS if k in c}
                          for name, c in sorted(m["counters"].items()) if name.startswith("robot/") and name != "robot/0"},
         "completed": m["completed"],
         "goals": {"e2e_p50_ms": 15.0, "e2e_p99_ms": 40.0, "skipped_frames": 0, "realtime_factor_min": 0.98,
