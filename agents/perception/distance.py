@@ -168,12 +168,14 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
 
 def make_tracker(pc: PerceptionConfig) -> cv2.Tracker:
     """CSRT tracker with the project's speed settings (48 px template, 5 scales, HOG and grey
-    features without colour names, no segmentation mask): about 3.6 ms per frame on one core
-    instead of 17-26 ms with OpenCV's defaults, and the same distance error on a rendered drive
-    (bench perception; the leader is a small rigid box, the scale changes slowly)."""
+    features without colour names, no segmentation mask, 2 ADMM iterations instead of 4): about
+    2.7 ms per frame on one core instead of 17-26 ms with OpenCV's defaults (3.8 ms with 4
+    iterations), and the same distance error on a rendered drive (bench perception; the leader
+    is a small rigid box, the scale changes slowly)."""
     params = cv2.TrackerCSRT_Params()
     params.template_size = float(pc.tracker_template_px)
     params.number_of_scales = int(pc.tracker_scales)
+    params.admm_iterations = int(pc.tracker_admm_iterations)
     params.use_color_names = bool(pc.tracker_color_names)
     params.use_segmentation = False
     return cv2.TrackerCSRT.create(params)
