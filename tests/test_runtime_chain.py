@@ -11,9 +11,6 @@ import pytest
 from deploy.recording import verify
 
 SHORT = """
-[camera]
-width_px = 160
-height_px = 120
 [[scenario.stages]]
 duration_s = 4.0
 L_d_m = 1.5
