@@ -168,10 +168,11 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
 
 def make_tracker(pc: PerceptionConfig) -> cv2.Tracker:
     """CSRT tracker with the project's speed settings (48 px template, 5 scales, HOG and grey
-    features without colour names, no segmentation mask, 2 ADMM iterations instead of 4): about
-    2.7 ms per frame on one core instead of 17-26 ms with OpenCV's defaults (3.8 ms with 4
-    iterations), and the same distance error on a rendered drive (bench perception; the leader
-    is a small rigid box, the scale changes slowly)."""
+    features without colour names, no segmentation mask): about 3.8 ms per frame on one core
+    instead of 17-26 ms with OpenCV's defaults, and the same distance error on a rendered drive
+    (bench perception; the leader is a small rigid box, the scale changes slowly). Two ADMM
+    iterations instead of four (tracker_admm_iterations) take 2.7 ms for the same drive error,
+    but left the 10-robot chain's last pair less margin to the FOV edge, so four stay."""
     params = cv2.TrackerCSRT_Params()
     params.template_size = float(pc.tracker_template_px)
     params.number_of_scales = int(pc.tracker_scales)
