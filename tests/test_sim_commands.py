@@ -37,4 +37,5 @@ def test_bench_render_prints_the_documented_keys(capsys):
     out = json.loads(capsys.readouterr().out)
     for key in ("fps_88", "fps_native", "native_resolution", "dataset_images_per_s"):
         assert key in out
-    assert out["fps_88"] > 0 and out["fps_native"] > 0 and out["native_resolution"] == [CFG_CAM.width_px, CFG_CAM.height_px]
+    assert out["fps_88"] > 0 and out["fps_native"] > 0
+    assert out["native_resolution"] == [CFG_CAM.width_px, CFG_CAM.height_px]

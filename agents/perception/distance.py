@@ -210,11 +210,11 @@ class ScaledTracker:
 
 @dataclass(frozen=True)
 class TrackStep:
-    """One CSRT update: found, box (x, y, w, h) in frame pixels, milliseconds it took."""
+    """One CSRT update: found, box (x, y, w, h) in frame pixels, seconds it took."""
 
     found: bool
     xywh: tuple[float, float, float, float]
-    ms: float
+    seconds: float
 
 
 @dataclass(frozen=True)
@@ -278,7 +278,7 @@ class DistanceEstimator:
             return None
         t0 = time.perf_counter()
         ok, xywh = self.tracker.update(rgb)
-        return TrackStep(ok, xywh, 1e3 * (time.perf_counter() - t0))
+        return TrackStep(ok, xywh, time.perf_counter() - t0)
 
     def update(self, rgb: np.ndarray, depth: np.ndarray, phi_hint: float,
                step: TrackStep | None = None) -> DistanceReading:
@@ -293,7 +293,7 @@ class DistanceEstimator:
             step = self.track(rgb)
         if step is not None:
             ok, xywh = step.found, step.xywh
-            t_track += 1e-3 * step.ms
+            t_track += step.seconds
             self.misses = 0 if math.isfinite(phi_hint) else self.misses + 1
             box = (round(xywh[0]), round(xywh[1]), round(xywh[0] + xywh[2]), round(xywh[1] + xywh[3]))
             visible = (min(box[2], w) - max(box[0], 0)) * (min(box[3], h) - max(box[1], 0))
