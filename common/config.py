@@ -194,7 +194,10 @@ class PerceptionConfig(_Model):
         320, ge=16, le=1920, description="CSRT sees the frame enlarged by a whole factor to at least this width"
     )
     tracker_color_names: bool = Field(False, description="CSRT colour-names features (HOG and grey always on)")
-    int8_inference: bool = Field(True, description="dynamic int8 quantisation of the MLP at inference")
+    mlp_precision: Literal["fp32", "int8", "int4"] = Field(
+        "int4", description="the MLP's weights at inference: fp32, int8 (dynamic quantisation), or int4 first "
+        "layer and int8 others (agents/perception/bearing.py)"
+    )
     concurrent_tracker: bool = Field(
         False, description="the CSRT step on a second thread while the MLP runs (same results): pays when the "
         "robot process has a spare core, not with three processes on two cores"

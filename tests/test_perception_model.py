@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.perception.bearing import BearingEstimator
+from agents.perception.bearing import INT4_GROUP, BearingEstimator, Int4Linear
 from agents.perception.evaluate import evaluate, scores
 from agents.perception.mlp import BearingMLP
 from agents.perception.model_io import ModelError, load_model, save_model, settings_from_config
@@ -81,13 +81,33 @@ def test_trained_model_beats_chance_on_held_out(trained):
     assert r["not_in_view_recall"] > 0.8 and r["not_in_view_precision"] > 0.8, r
 
 
-def test_int8_and_fp32_models_agree(trained):
+@pytest.mark.parametrize("precision", ["int8", "int4"])
+def test_quantised_and_fp32_models_agree(trained, precision):
     root, _ = trained
     model, _ = load_model(root / "m.pt", settings_from_config(CFG))
     data = shards.load(root / "test")
-    a, _ = BearingEstimator(model, CLASSES, int8=False).predict_batch(data.images)
-    b, _ = BearingEstimator(model, CLASSES, int8=True).predict_batch(data.images)
+    a, _ = BearingEstimator(model, CLASSES, precision="fp32").predict_batch(data.images)
+    b, _ = BearingEstimator(model, CLASSES, precision=precision).predict_batch(data.images)
     assert np.mean(a == b) > 0.95
+
+
+def test_int4_linear_is_close_to_the_float_layer():
+    torch.manual_seed(0)
+    lin = torch.nn.Linear(768, 64)
+    x = torch.rand(5, 768)
+    with torch.inference_mode():
+        exact, approx = lin(x), Int4Linear(lin)(x)
+    assert approx.shape == exact.shape and approx.dtype == torch.float32
+    # Bound per output: each weight rounded by at most half its group's step (range / 15),
+    # plus bf16 rounding of the input and of the product (2^-8 relative each).
+    w = lin.weight.detach().reshape(64, -1, INT4_GROUP)
+    step = ((w.amax(-1) - w.amin(-1)) / 15).repeat_interleave(INT4_GROUP, dim=1)
+    bound = x @ (step / 2).T + 2 * 2**-8 * (x @ lin.weight.detach().abs().T)
+    err = (approx - exact).abs()
+    assert torch.all(err <= bound), (err - bound).max()
+    assert err.mean() > 0  # it is quantised
+    with pytest.raises(ValueError, match="int4 needs"):
+        Int4Linear(torch.nn.Linear(768, 22))  # 22 outputs: not a multiple of 16
 
 
 def test_training_is_reproducible(tmp_path):

@@ -43,13 +43,13 @@ class LearnedEstimator:
 
     def __init__(self, model_path: str | Path, cfg: FovguardConfig, torch_threads: int | None = 1) -> None:
         model, self.info = load_model(model_path, settings_from_config(cfg))  # ModelError on mismatch
-        self.bearing_model = model  # float32 weights (bench compares int8 against them)
+        self.bearing_model = model  # float32 weights (bench compares precisions on them)
         if torch_threads is not None:
             torch.set_num_threads(torch_threads)
             cv2.setNumThreads(torch_threads)
         self.cfg = cfg
         self.classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
-        self.bearing = BearingEstimator(model, self.classes, int8=cfg.perception.int8_inference,
+        self.bearing = BearingEstimator(model, self.classes, precision=cfg.perception.mlp_precision,
                                         mlp_size=(cfg.camera.mlp_width_px, cfg.camera.mlp_height_px))
         strip = cfg.perception.bearing_tol_classes * self.classes.width_rad
         self.distance = DistanceEstimator(cfg.camera, cfg.perception, strip)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.perception.bearing import BearingEstimator, class_phi
+from agents.perception.bearing import BearingEstimator, Precision, class_phi
 from agents.perception.datasets import dataset_settings
 from agents.perception.model_io import load_model
 from agents.perception.train import classes_for
@@ -52,15 +52,16 @@ def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: n
     }
 
 
-def evaluate(model_path: str | Path, data_dir: str | Path, int8: bool = True, limit: int | None = None) -> dict:
-    """Score a model file on a dataset; the model must match the dataset's camera and classes."""
+def evaluate(model_path: str | Path, data_dir: str | Path, precision: Precision = "int4", limit: int | None = None) -> dict:
+    """Score a model file at an inference precision on a dataset; the model must match the
+    dataset's camera and classes."""
     meta = shards.read_meta(data_dir)
     settings = dataset_settings(meta)
     model, _ = load_model(model_path, settings)
     classes = classes_for(settings)
     data = shards.load(data_dir, limit=limit)
-    pred, _ = BearingEstimator(model, classes, int8=int8).predict_batch(data.images)
+    pred, _ = BearingEstimator(model, classes, precision=precision).predict_batch(data.images)
     bad = int(np.sum(~np.isfinite(data.phi) & (data.labels != classes.not_in_view)))
     if bad:
         raise ValueError(f"dataset {data_dir}: {bad} in-view images have no ground-truth phi")
-    return {**scores(classes, data.labels, pred, data.phi), "env": meta.get("env"), "int8": int8}
+    return {**scores(classes, data.labels, pred, data.phi), "env": meta.get("env"), "precision": precision}

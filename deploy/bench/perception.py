@@ -3,9 +3,14 @@
 Frames of a rendered drive (oval world, leader in and out of view) are rendered first, then
 the estimator runs over them twice (warm-up, timed); rendering is not timed. Prints median
 and p99 milliseconds of the bearing MLP, the tracker (CSRT update, detection and
-re-initialisation), the depth step and the whole estimate() call on one thread, and, side by
-side in the same run, the MLP with float32 weights instead of int8 and the whole call with the
-tracker on its own thread (perception.concurrent_tracker, for a robot process with a spare core).
+re-initialisation), the depth step and the whole estimate() call on one thread, back to back
+at perception.mlp_precision. Side by side in the same run:
+- `paced_total_ms`: the whole call with the frames spaced at the camera rate, as a robot gets
+  them (between two frames the host's caches lose the MLP's weights, so this is the figure the
+  loop sees);
+- `mlp_ms_by_precision`: the MLP alone at fp32, int8 and int4, back to back and paced;
+- `total_concurrent_tracker_ms`: the tracker on its own thread (perception.concurrent_tracker,
+  for a robot process with a spare core).
 """
 
 from __future__ import annotations
@@ -32,6 +37,23 @@ def _stats(ms: list[float]) -> dict:
     return {"median": round(float(np.median(a)), 3), "p99": round(float(np.percentile(a, 99)), 3)}
 
 
+def _spaced(frames: list, period_s: float):
+    """Yield the frames one every period_s seconds of wall time (0: back to back)."""
+    due = time.perf_counter()
+    for f in frames:
+        due += period_s
+        wait = due - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        yield f
+
+
+def _timed_ms(fn, *args) -> float:
+    t0 = time.perf_counter()
+    fn(*args)
+    return 1e3 * (time.perf_counter() - t0)
+
+
 def run(args: argparse.Namespace) -> dict:
     import torch
 
@@ -50,11 +72,11 @@ def run(args: argparse.Namespace) -> dict:
         c = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={"concurrent_tracker": concurrent})})
         return LearnedEstimator(args.model, c, torch_threads=1)  # one torch and one OpenCV thread
 
-    def timed(est: LearnedEstimator) -> list:
+    def timed(est: LearnedEstimator, period_s: float = 0.0) -> list:
         for rgb, depth in frames[:20]:  # warm-up
             est.estimate(rgb, depth)
         est.reset()
-        return [est.estimate(rgb, depth) for rgb, depth in frames]
+        return [est.estimate(rgb, depth) for rgb, depth in _spaced(frames, period_s)]
 
     spec = DriveSpec(n_frames=args.frames, seed=3)
     frames = []
@@ -71,20 +93,26 @@ def run(args: argparse.Namespace) -> dict:
     concurrent = estimator(True)
     concurrent_ms = [e.timings_ms["total"] for e in timed(concurrent)]
     concurrent.close()
-    fp32 = BearingEstimator(est.bearing_model, est.classes, int8=False, mlp_size=est.bearing.mlp_size)
-    fp32_ms = []
-    for rgb, _ in frames:
-        t0 = time.perf_counter()
-        fp32.read(rgb)
-        fp32_ms.append(1e3 * (time.perf_counter() - t0))
+    paced_ms = [e.timings_ms["total"] for e in timed(est, 1.0 / cfg.camera.rate_hz)]
+    by_precision = {}
+    for precision in ("fp32", "int8", "int4"):
+        mlp = BearingEstimator(est.bearing_model, est.classes, precision=precision, mlp_size=est.bearing.mlp_size)
+        for rgb, _ in frames[:20]:
+            mlp.read(rgb)
+        by_precision[precision] = {
+            name: _stats([_timed_ms(mlp.read, rgb) for rgb, _ in _spaced(frames, period)])
+            for name, period in (("back_to_back", 0.0), ("paced", 1.0 / cfg.camera.rate_hz))
+        }
     return {
         "mlp_ms": _stats(t["mlp"]),
         "tracker_ms": _stats(t["tracker"]),
         "depth_ms": _stats(t["depth"]),
         "total_ms": _stats(t["total"]),
-        "mlp_fp32_ms": _stats(fp32_ms),
+        "paced_total_ms": _stats(paced_ms),
+        "mlp_ms_by_precision": by_precision,
         "total_concurrent_tracker_ms": _stats(concurrent_ms),
-        "int8": cfg.perception.int8_inference,
+        "precision": cfg.perception.mlp_precision,
+        "camera_rate_hz": cfg.camera.rate_hz,
         "frames": len(frames),
         "in_view_frames": int(in_view),
         "resolution": [cfg.camera.width_px, cfg.camera.height_px],

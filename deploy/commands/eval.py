@@ -15,21 +15,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="model file from `fovguard train`")
     p.add_argument("--data", required=True, help="dataset directory (common/shards format)")
     p.add_argument("--json", action="store_true", help="print the scores as one JSON object")
-    p.add_argument("--fp32", action="store_true", help="score the float model, not the int8 one the robot runs")
+    p.add_argument("--precision", choices=("fp32", "int8", "int4"), default=None,
+                   help="inference precision to score (default: perception.mlp_precision, what the robot runs)")
     p.add_argument("--limit", type=int, default=None, help="score at most this many images")
 
 
 def run(args: argparse.Namespace) -> int:
     from agents.perception.evaluate import evaluate
+    from common.config import PerceptionConfig
 
     try:
-        result = evaluate(args.model, args.data, int8=not args.fp32, limit=args.limit)
+        precision = args.precision or PerceptionConfig().mlp_precision
+        result = evaluate(args.model, args.data, precision=precision, limit=args.limit)
     except (FileNotFoundError, ValueError) as err:
         raise UsageError(str(err)) from None
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"{result['env']} test set, n = {result['n']} ({'int8' if result['int8'] else 'fp32'} model)")
+    print(f"{result['env']} test set, n = {result['n']} ({result['precision']} model)")
     print(f"  exact-class accuracy  {100 * result['accuracy']:.2f} %")
     print(f"  within one class      {100 * result['within_one']:.2f} %")
     print(f"  bearing MAE           {result['mae_deg']:.3f} deg over {result['mae_n']} in-view images"
