@@ -75,8 +75,12 @@ class CBFConfig(_Model):
     """CBF-QP safety filter.
 
     margin_rad and margin_m shrink the safe set used by the filter (not the one the metrics
-    check) so that estimation error does not push the true state outside the FOV. They are a
-    project decision; the paper's set is recovered with both at 0.
+    check) so that estimation error does not push the true state outside the FOV.
+    leader_half_width_m keeps the leader's whole body in view, not only its centre: the bearing
+    bound is psi_max - margin_rad - atan(leader_half_width_m / L). A leader cut by the image
+    border is seen inward of its centre, by up to a class or two of the MLP, so a filter that
+    only keeps the estimated centre inside lets the true one out. All three are project
+    decisions; the paper's set is recovered with them at 0.
     """
 
     gamma: tuple[float, float, float, float] = (0.45, 0.45, 0.45, 0.45)
@@ -87,6 +91,7 @@ class CBFConfig(_Model):
     )
     margin_rad: float = Field(0.05, ge=0.0, lt=0.5)
     margin_m: float = Field(0.05, ge=0.0, lt=1.0)
+    leader_half_width_m: float = Field(0.1175, ge=0.0, le=1.0, description="half the leader's width [m]")
     eps: float = Field(1.0e-7, gt=0.0, le=1.0e-2, description="OSQP absolute and relative tolerance")
     max_iter: int = Field(4000, ge=10, le=100000)
 

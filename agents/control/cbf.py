@@ -4,6 +4,12 @@ Safe set of pair i: D_min <= L <= D_max and -psi_max <= phi <= psi_max, as four 
 
     h1 = L - D_min,  h2 = D_max - L,  h3 = phi + psi_max,  h4 = psi_max - phi.
 
+The filter enforces a smaller set (SafeSet.from_config): margins, and the bearing bound narrowed
+by the leader's half-width r seen at range L, beta(L) = atan(r / L), so that the whole body
+stays in view: h3 = phi + psi - beta(L), h4 = psi - phi - beta(L). Then dh3/dt and dh4/dt gain
+k dL/dt with k = -beta'(L) = r / (L^2 + r^2), which adds k times the L row of g to their rows of
+G and k times the L row of f u_{i-1} to their drift.
+
 Forward invariance with linear class-K functions gamma_j h_j needs, affine in u_i = [v, omega],
 
     G u_i >= b,   G = A g(phi, L) + Cbar,   b = -gamma * h - (A f(alpha, L) - Cbar) u_{i-1},
@@ -42,24 +48,32 @@ class Measurement(NamedTuple):
 
 @dataclass(frozen=True)
 class SafeSet:
-    """Bounds the filter enforces: [L_min, L_max] metres and |phi| <= psi rad."""
+    """Bounds the filter enforces: [L_min, L_max] metres and |phi| <= psi - atan(r / L) rad,
+    r [m] the leader's half-width (0: its centre only)."""
 
     L_min: float
     L_max: float
     psi: float
+    r: float = 0.0
 
     @classmethod
     def from_config(cls, camera: CameraConfig, cbf: CBFConfig) -> "SafeSet":
-        """The camera's set, shrunk by the filter's margins."""
+        """The camera's set, shrunk by the filter's margins and the leader's half-width."""
         return cls(
             L_min=camera.depth_min_m + cbf.margin_m,
             L_max=camera.depth_max_m - cbf.margin_m,
             psi=camera.psi_max_rad - cbf.margin_rad,
+            r=cbf.leader_half_width_m,
         )
 
     def barriers(self, L: float, phi: float) -> tuple[float, float, float, float]:
         """h1..h4; all >= 0 inside the set."""
-        return (L - self.L_min, self.L_max - L, phi + self.psi, self.psi - phi)
+        psi = self.psi - math.atan2(self.r, L)
+        return (L - self.L_min, self.L_max - L, phi + psi, psi - phi)
+
+    def width_gain(self, L: float) -> float:
+        """k = d/dL of the bearing bound psi - atan(r / L): r / (L^2 + r^2) [rad/m]."""
+        return self.r / (L * L + self.r * self.r) if self.r > 0.0 else 0.0
 
 
 @dataclass
@@ -96,8 +110,10 @@ def constraint_rows(
 ) -> tuple[np.ndarray, np.ndarray, tuple]:
     """(G, b, h) of the barrier constraints G u >= b at this state (4x2, 4, 4)."""
     h = safe.barriers(meas.L, meas.phi)
-    G = _A @ g_matrix(meas.phi, meas.L, d) + _CBAR
-    b = -np.asarray(gamma) * np.asarray(h) - (_A @ f_matrix(meas.alpha, meas.L) - _CBAR) @ np.asarray(u_leader, float)
+    k = safe.width_gain(meas.L)
+    A = _A + np.array([[0.0, 0.0], [0.0, 0.0], [k, 0.0], [k, 0.0]])  # the bearing rows also see dL/dt
+    G = A @ g_matrix(meas.phi, meas.L, d) + _CBAR
+    b = -np.asarray(gamma) * np.asarray(h) - (A @ f_matrix(meas.alpha, meas.L) - _CBAR) @ np.asarray(u_leader, float)
     return G, b, h
 
 
@@ -178,10 +194,12 @@ class CBFFilter:
         fL = f00 * vl  # row L of f u_leader
         fa = f10 * vl + wl  # row alpha of f u_leader
         h = self.safe.barriers(L, phi)
+        k = self.safe.width_gain(L)
         g1, g2, g3, g4 = self.gamma
-        # A g + Cbar: rows (g_L), (-g_L), (-g_a - [0,1]), (g_a + [0,1]); (A f - Cbar) u_l likewise.
-        G = [g00, g01, -g00, -g01, -g10, -g11 - 1.0, g10, g11 + 1.0]
-        b = [-g1 * h[0] - fL, -g2 * h[1] + fL, -g3 * h[2] + fa - wl, -g4 * h[3] - fa + wl]
+        # A g + Cbar: rows (g_L), (-g_L), (-g_a - [0,1] + k g_L), (g_a + [0,1] + k g_L);
+        # (A f - Cbar) u_l likewise.
+        G = [g00, g01, -g00, -g01, -g10 + k * g00, -g11 - 1.0 + k * g01, g10 + k * g00, g11 + 1.0 + k * g01]
+        b = [-g1 * h[0] - fL, -g2 * h[1] + fL, -g3 * h[2] + fa - wl - k * fL, -g4 * h[3] - fa + wl - k * fL]
         return G, b, h
 
     def certify(self, nominal: np.ndarray, meas: Measurement, u_leader: np.ndarray) -> FilterResult:
