@@ -93,14 +93,13 @@ def quantize(model: BearingMLP, precision: Precision) -> nn.Module:
 class BearingEstimator:
     """Wraps a trained BearingMLP for frame-by-frame and batch inference."""
 
-    def __init__(self, model: BearingMLP, classes: BearingClasses, precision: Precision = "int8",
+    def __init__(self, model: BearingMLP, classes: BearingClasses, precision: Precision,
                  mlp_size: tuple[int, int] | None = None) -> None:
         if classes.n_outputs != model.net[-1].out_features:
             raise ValueError(f"model has {model.net[-1].out_features} outputs, classes need {classes.n_outputs}")
         self.classes = classes
         self.image_size = model.image_size
         self.mlp_size = mlp_size  # (width, height) frames are area-downscaled to first, as the datasets were rendered
-        self.precision = precision
         self.net = quantize(model.eval(), precision)
 
     def probabilities(self, images: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ from agents.perception.datasets import dataset_settings
 from agents.perception.model_io import load_model
 from agents.perception.train import classes_for
 from common import shards
+from common.config import PerceptionConfig
 from common.labels import BearingClasses
 
 
@@ -52,9 +53,11 @@ def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: n
     }
 
 
-def evaluate(model_path: str | Path, data_dir: str | Path, precision: Precision = "int4", limit: int | None = None) -> dict:
-    """Score a model file at an inference precision on a dataset; the model must match the
-    dataset's camera and classes."""
+def evaluate(model_path: str | Path, data_dir: str | Path, precision: Precision | None = None,
+             limit: int | None = None) -> dict:
+    """Score a model file on a dataset at an inference precision (default: the robots',
+    perception.mlp_precision); the model must match the dataset's camera and classes."""
+    precision = precision or PerceptionConfig().mlp_precision
     meta = shards.read_meta(data_dir)
     settings = dataset_settings(meta)
     model, _ = load_model(model_path, settings)

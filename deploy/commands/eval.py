@@ -22,11 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from agents.perception.evaluate import evaluate
-    from common.config import PerceptionConfig
 
     try:
-        precision = args.precision or PerceptionConfig().mlp_precision
-        result = evaluate(args.model, args.data, precision=precision, limit=args.limit)
+        result = evaluate(args.model, args.data, precision=args.precision, limit=args.limit)
     except (FileNotFoundError, ValueError) as err:
         raise UsageError(str(err)) from None
     if args.json:
