@@ -256,7 +256,8 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     slope, icpt = np.polyfit(ns, ws, 1) if len(ns) >= 2 else (math.nan, math.nan)
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     ax.plot(ns, ws, "o-", label="measured")
-    ax.plot(ns, slope * ns + icpt, "k--", lw=1.0, label=f"linear fit: {slope:.3f} N + {icpt:.3f}")
+    sign = "-" if icpt < 0 else "+"
+    ax.plot(ns, slope * ns + icpt, "k--", lw=1.0, label=f"linear fit: {slope:.3f} N {sign} {abs(icpt):.3f}")
     ax.set_xlabel("robots N")
     ax.set_xticks(ns)
     ax.set_ylabel("wall seconds per simulated second")
