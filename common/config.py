@@ -13,6 +13,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+MlpPrecision = Literal["fp32", "int8", "int4"]  # the bearing MLP's weights at inference (agents/perception/bearing.py)
+
 
 class ConfigError(ValueError):
     """A configuration that cannot be used; the message is one line naming the field."""
@@ -199,7 +201,7 @@ class PerceptionConfig(_Model):
         320, ge=16, le=1920, description="CSRT sees the frame enlarged by a whole factor to at least this width"
     )
     tracker_color_names: bool = Field(False, description="CSRT colour-names features (HOG and grey always on)")
-    mlp_precision: Literal["fp32", "int8", "int4"] = Field(
+    mlp_precision: MlpPrecision = Field(
         "int4", description="the MLP's weights at inference: fp32, int8 (dynamic quantisation), or int4 first "
         "layer and int8 others (agents/perception/bearing.py)"
     )

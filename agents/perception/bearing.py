@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Literal
+from typing import get_args
 
 import cv2
 import numpy as np
@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from agents.perception.mlp import BearingMLP, to_tensor
+from common.config import MlpPrecision as Precision
 from common.image import to_model_input
 from common.labels import BearingClasses
 
@@ -43,7 +44,6 @@ class BearingReading:
     confidence: float
 
 
-Precision = Literal["fp32", "int8", "int4"]
 INT4_GROUP = 32  # inputs sharing one int4 scale and zero point
 
 
@@ -77,7 +77,7 @@ def quantize(model: BearingMLP, precision: Precision) -> nn.Module:
     """The MLP for CPU inference at `precision` (module docstring); fp32 returns the model itself."""
     if precision == "fp32":
         return model
-    if precision not in ("int8", "int4"):
+    if precision not in get_args(Precision):
         raise ValueError(f"unknown MLP precision {precision!r} (fp32, int8 or int4)")
     first = "net.1"  # net.0 is the Flatten
     int8 = {name: torch.ao.quantization.default_dynamic_qconfig for name, m in model.named_modules()

@@ -172,7 +172,8 @@ def make_tracker(pc: PerceptionConfig) -> cv2.Tracker:
     instead of 17-26 ms with OpenCV's defaults, and the same distance error on a rendered drive
     (bench perception; the leader is a small rigid box, the scale changes slowly). Two ADMM
     iterations instead of four (tracker_admm_iterations) take 2.7 ms for the same drive error,
-    but left the 10-robot chain's last pair less margin to the FOV edge, so four stay."""
+    but left the 10-robot chain's last pair less margin to the FOV edge (under the centre-only
+    bearing bound of the time), so four stay."""
     params = cv2.TrackerCSRT_Params()
     params.template_size = float(pc.tracker_template_px)
     params.number_of_scales = int(pc.tracker_scales)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import get_args
 
 import numpy as np
 
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> dict:
     from agents.perception.bearing import BearingEstimator
     from agents.perception.drive import DriveSpec, drive_states
     from agents.perception.estimator import LearnedEstimator
-    from common.config import load_config
+    from common.config import MlpPrecision, load_config
     from common.geometry import follower_pose_for
     from sim.world import World
 
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> dict:
     concurrent.close()
     paced_ms = [e.timings_ms["total"] for e in timed(est, 1.0 / cfg.camera.rate_hz)]
     by_precision = {}
-    for precision in ("fp32", "int8", "int4"):
+    for precision in get_args(MlpPrecision):
         mlp = BearingEstimator(est.bearing_model, est.classes, precision=precision, mlp_size=est.bearing.mlp_size)
         for rgb, _ in frames[:20]:
             mlp.read(rgb)

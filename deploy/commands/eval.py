@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import get_args
 
+from common.config import MlpPrecision
 from deploy.cli import UsageError
 
 NAME = "eval"
@@ -15,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="model file from `fovguard train`")
     p.add_argument("--data", required=True, help="dataset directory (common/shards format)")
     p.add_argument("--json", action="store_true", help="print the scores as one JSON object")
-    p.add_argument("--precision", choices=("fp32", "int8", "int4"), default=None,
+    p.add_argument("--precision", choices=get_args(MlpPrecision), default=None,
                    help="inference precision to score (default: perception.mlp_precision, what the robot runs)")
     p.add_argument("--limit", type=int, default=None, help="score at most this many images")
 
