@@ -18,20 +18,27 @@ from common.config import FovguardConfig  # noqa: E402
 
 _STYLE = {"cbf": dict(color="tab:blue", ls="-", lw=1.6), "baseline": dict(color="tab:orange", ls="--", lw=1.6)}
 _LABEL = {"cbf": "CBF-QP (proposed)", "baseline": "baseline (no filter)"}
+PAIRS_PER_ROW = 3  # a 10-robot chain draws 3 x 3 pairs instead of one strip of 9
 
 
 def plot_pairs(
     runs: dict[str, dict], cfg: FovguardConfig, out: str | Path, pairs: list[int] | None = None, title: str = ""
 ) -> Path:
-    """Write a PNG with one column per follower pair (0-based pair indices in `pairs`)."""
+    """Write a PNG with one column per follower pair (0-based pair indices in `pairs`), at most
+    PAIRS_PER_ROW columns side by side; longer chains continue in further rows."""
     first = next(iter(runs.values()))
     n_pairs = np.asarray(first["truth"]).shape[1]
     pairs = list(range(n_pairs)) if pairs is None else pairs
-    fig, axes = plt.subplots(3, len(pairs), figsize=(6.2 * len(pairs), 7.5), sharex=True, squeeze=False)
+    cols, blocks = min(len(pairs), PAIRS_PER_ROW), -(-len(pairs) // PAIRS_PER_ROW)
+    fig, axes = plt.subplots(3 * blocks, cols, figsize=(6.2 * cols, 7.5 * blocks), sharex=True, squeeze=False)
     psi, cam = cfg.camera.psi_max_rad, cfg.camera
     starts = np.cumsum([s.duration_s for s in cfg.scenario.stages])[:-1]
+    for c in range(len(pairs), blocks * cols):  # empty places of the last row
+        for ax in axes[3 * (c // cols): 3 * (c // cols) + 3, c % cols]:
+            ax.set_visible(False)
     for c, j in enumerate(pairs):
-        ax_a, ax_L, ax_p = axes[:, c]
+        row = 3 * (c // cols)
+        ax_a, ax_L, ax_p = axes[row:row + 3, c % cols]
         for name, a in runs.items():
             t, tr = np.asarray(a["t"]), np.asarray(a["truth"])
             style = _STYLE.get(name, {})
@@ -65,7 +72,7 @@ def plot_pairs(
         ax_p.legend(loc="lower left", fontsize=8)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()) if title else None)  # room for the title
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
