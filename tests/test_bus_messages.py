@@ -140,3 +140,61 @@ def test_camera_wire_built_by_from_arrays_matches_the_generic_encoding():
     np.testing.assert_array_equal(a.depth_array(), b.depth_array())
     assert np.isnan(a.depth_array()[0, :4]).all()
     np.testing.assert_allclose(a.depth_array()[1:], depth[1:], atol=0.0006)
+
+
+_TRICKY = [8, 6, 8.0, 6.0, 2, 7, 1.5, 0, -8, 2**63, True, False, None, "camera", "odom", b"camera", SCHEMA_VERSION,
+           float(SCHEMA_VERSION), [144, 96], [144.0, 96.0], [144.0, 96], [144, 96.0], [True, 96], [144, 96, 0], [96, 144], bytes([144, 96]), math.inf, math.nan, 1.5e300]
+
+
+def _camera_fields(msg: Camera) -> tuple:
+    return msg.robot, msg.seq, msg.stamp, msg.width, msg.height, bytes(msg.rgb), bytes(msg.depth_mm)
+
+
+def _check_short_path_agrees(body: dict, blobs: bytes) -> bool:
+    """Camera.decode and its short path agree with the generic decode on this payload; True if the short path took it."""
+    from common.messages import Message
+
+    data = _frame(body, blobs)
+    try:
+        generic = _camera_fields(Message.decode.__func__(Camera, data))
+    except DecodeError:
+        generic = None
+    short = Camera._decode_well_formed(data)
+    if short is not None:
+        assert _camera_fields(short) == generic, body
+    try:
+        assert _camera_fields(Camera.decode(data)) == generic, body
+    except DecodeError:
+        assert generic is None, body
+    return short is not None
+
+
+def test_camera_short_path_accepts_only_what_the_generic_decode_accepts():
+    body, blobs = _split(_examples()[0].encode())
+    assert _check_short_path_agrees(body, blobs)  # a well-formed frame takes the short path
+    for key in [*body, "x"]:
+        for value in _TRICKY:
+            _check_short_path_agrees({**body, key: value}, blobs)
+        _check_short_path_agrees({k: v for k, v in body.items() if k != key}, blobs)
+    for cut in (-3, -1, 1, 3):
+        _check_short_path_agrees(body, blobs[:cut] if cut < 0 else blobs + b"\x00" * cut)
+    _check_short_path_agrees({**body, "width": 6, "height": 8}, blobs)  # same pixels, other shape: valid
+    _check_short_path_agrees({**body, "stamp": 2}, blobs)  # an int stamp is valid (generic path)
+    for empty in ("width", "height"):  # no pixels, no bytes
+        _check_short_path_agrees({**body, empty: 0, "_b": [0, 0]}, b"")
+    w, h = 1921, 1080  # one pixel row more than the largest frame, with the bytes to match
+    _check_short_path_agrees({**body, "width": w, "height": h, "_b": [3 * w * h, 2 * w * h]}, bytes(5 * w * h))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from(["_v", "_k", "_b", "robot", "seq", "stamp", "width", "height", "x"]),
+                       st.one_of(st.sampled_from(_TRICKY), st.integers(-2**63, 2**64 - 1), st.floats()), max_size=3))
+def test_camera_short_path_agrees_on_combined_changes(changes):
+    body, blobs = _split(_examples()[0].encode())
+    _check_short_path_agrees({**body, **changes}, blobs)
+
+
+def test_camera_short_path_takes_well_formed_frames():
+    for shape in ((6, 8), (120, 160), (1, 1)):
+        msg = Camera.from_arrays(3, 11, 2.5, np.zeros((*shape, 3), np.uint8), np.full(shape, 2.0, np.float32))
+        assert _check_short_path_agrees(*_split(bytes(msg.encode())))
