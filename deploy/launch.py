@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import json
 import math
 import os
@@ -96,6 +97,14 @@ def stop_on_signals() -> threading.Event:
 
 
 # -- process entry points ----------------------------------------------------------------------
+def freeze_startup_objects() -> None:
+    """Keep the objects made at start-up (torch, the model, pybullet, zenoh) out of every later
+    garbage collection: a full collection over them pauses a robot process 0.1-0.4 s (nine
+    camera frames) at a moment nobody chose; afterwards collections scan only the loop's objects."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun: str | None, seed: int) -> int:
     """The simulator process: wait for the robots, run the mission, announce 'done'."""
     from deploy.recording import Recorder
@@ -104,6 +113,7 @@ def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun
     stop = stop_on_signals()
     with Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s) as bus:
         node = SimNode(cfg, env, robots, bus, duration_s, Recorder(cfg.bus.run, rerun), seed=seed)
+        freeze_startup_objects()
         bus.announce()
         try:
             missing = node.wait_for_robots(stop)
@@ -130,6 +140,7 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
     route = OvalRoute(cfg.scenario.route_straight_m, cfg.scenario.route_radius_m)
     with Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s) as bus:
         node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun))
+        freeze_startup_objects()
         bus.announce()
         try:
             counters = node.run(stop)
