@@ -138,9 +138,8 @@ class Message:
     def decode(cls: type[M], data: bytes) -> M:
         """The message in `data`; DecodeError (never anything else) when it is not one.
 
-        Blob fields are zero-copy read-only memoryviews into `data`. A valid payload takes the
-        shortest path (one key-set comparison, then the field checks): frames arrive at the
-        camera rate on a thread that was idle, where each Python step runs from cold caches."""
+        Blob fields are zero-copy read-only memoryviews into `data`. The header's keys are
+        checked in one comparison; the reason for a mismatch is worked out only then."""
         n = len(data)
         if n < _HEAD.size:
             raise DecodeError("shorter than the frame header")
@@ -216,9 +215,10 @@ class Camera(Message):
 
         Frames are the bulk of the traffic, and they arrive on a thread woken from idle, where
         every Python call runs from cold caches: there the generic field-by-field checks take
-        55-75 us of a 96 kB frame's 0.3 ms trip, the short path 40 us. Anything it does not
+        55-75 us of a 96 kB frame's 0.3 ms trip, the short path 40-47 us. Anything it does not
         accept outright (an int stamp, any defect) takes the generic path and its error."""
-        return cls._decode_well_formed(data) or super().decode(data)
+        msg = cls._decode_well_formed(data)
+        return msg if msg is not None else super().decode(data)
 
     @classmethod
     def _decode_well_formed(cls, data: bytes) -> "Camera | None":

@@ -99,8 +99,8 @@ def stop_on_signals() -> threading.Event:
 # -- process entry points ----------------------------------------------------------------------
 def freeze_startup_objects() -> None:
     """Keep the objects made at start-up (torch, the model, pybullet, zenoh) out of every later
-    garbage collection: a full collection over them pauses a robot process 0.1-0.4 s (nine
-    camera frames) at a moment nobody chose; afterwards collections scan only the loop's objects."""
+    garbage collection: a full collection over them pauses a robot process 0.1-0.4 s (up to
+    twelve camera frames) at a moment nobody chose; afterwards collections scan only the loop's objects."""
     gc.collect()
     gc.freeze()
 
