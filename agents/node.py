@@ -77,7 +77,8 @@ class AgentNode:
         self.count = {"frames": 0, "processed": 0, "skipped": 0, "odom": 0, "steps": 0, "late_truth": 0,
                       "foreign": 0, "stale_states": 0}
         self._compute_ms: list[float] = []  # frame received -> command published [ms]
-        self._estimate_ms: list[float] = []  # of which the estimator's estimate() call [ms]
+        # of which the estimator's estimate() call and its parts [ms] (PerceptionEstimate.timings_ms)
+        self._estimate_ms: dict[str, list[float]] = {part: [] for part in ("total", "mlp", "tracker", "depth")}
         self.seq = 0
         self.latest_leader: LeaderState | None = None
         bus.subscribe(self.keys.odom(robot), Odom, self._on_odom)
@@ -156,10 +157,12 @@ class AgentNode:
         if self._compute_ms:
             c["compute_p50_ms"] = float(np.percentile(self._compute_ms, 50))
             c["compute_p99_ms"] = float(np.percentile(self._compute_ms, 99))
-            est = np.asarray(self._estimate_ms)
-            if np.isfinite(est).any():
-                c["estimate_p50_ms"] = float(np.nanpercentile(est, 50))
-                c["estimate_p99_ms"] = float(np.nanpercentile(est, 99))
+            for part, xs in self._estimate_ms.items():
+                est = np.asarray(xs)
+                if np.isfinite(est).any():
+                    name = "estimate" if part == "total" else f"estimate_{part}"
+                    c[f"{name}_p50_ms"] = float(np.nanpercentile(est, 50))
+                    c[f"{name}_p99_ms"] = float(np.nanpercentile(est, 99))
         return c
 
     def publish_stats(self, stamp: float) -> None:
@@ -212,9 +215,12 @@ class AgentNode:
         self._publish(t, u, odom.theta)
         compute_ms = 1e3 * (time.perf_counter() - received)
         self._compute_ms.append(compute_ms)
-        self._estimate_ms.append(out.estimate.timings_ms.get("total", math.nan) if out.estimate else math.nan)
+        timings = out.estimate.timings_ms if out.estimate else {}
+        for part, xs in self._estimate_ms.items():
+            xs.append(timings.get(part, math.nan))
         if len(self._compute_ms) > 20000:
-            del self._compute_ms[:10000], self._estimate_ms[:10000]
+            for xs in (self._compute_ms, *self._estimate_ms.values()):
+                del xs[:10000]
         self._diag(frame, out, u, compute_ms)
         self.count["steps"] += 1
         self.count["processed"] += 1

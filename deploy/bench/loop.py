@@ -4,7 +4,8 @@
    frame's publication to the arrival at the simulator of the command that answers it (one
    clock), skipped_frames (frames the agents replaced before processing them), realtime_factor
    (simulated seconds / wall seconds), and per follower where the time goes: compute (frame
-   received -> command published) and, inside it, the estimator's estimate() call.
+   received -> command published) and, inside it, the estimator's estimate() call and its
+   MLP, tracker and depth parts.
 2. bus_over_raw: for the same camera payload, median latency of Bus.publish -> decoded,
    validated handler over median latency of a raw Zenoh put -> callback, both over loopback
    sessions in this process, measured interleaved so that machine noise hits both alike.
@@ -26,7 +27,8 @@ from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera
 
-FOLLOWER_TIMINGS = ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms", "estimate_p99_ms")
+FOLLOWER_TIMINGS = ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms", "estimate_p99_ms",
+                    "estimate_mlp_p50_ms", "estimate_tracker_p50_ms", "estimate_depth_p50_ms")
 HELP = "real-time 3-robot loop: e2e latency, skipped frames, real-time factor, bus overhead vs raw Zenoh"
 
 
