@@ -196,7 +196,9 @@ class PerceptionConfig(_Model):
                                         description="re-detection prefers the range measured this many frames ago or less")
     tracker_template_px: int = Field(48, ge=16, le=400, description="CSRT template size")
     tracker_scales: int = Field(5, ge=1, le=65, description="CSRT number of scales")
-    tracker_admm_iterations: int = Field(4, ge=1, le=20, description="CSRT filter-learning (ADMM) iterations per frame")
+    tracker_admm_iterations: int = Field(
+        2, ge=1, le=20, description="CSRT filter-learning (ADMM) iterations per frame (OpenCV's default: 4)"
+    )
     tracker_width_px: int = Field(
         320, ge=16, le=1920, description="CSRT sees the frame enlarged by a whole factor to at least this width"
     )
