@@ -230,7 +230,7 @@ class Camera(Message):
             robot, seq, stamp, w, h = body["robot"], body["seq"], body["stamp"], body["width"], body["height"]
             n_rgb, n_depth = body["_b"]
             px = w * h
-            if not (type(body) is dict and body.keys() == cls._WIRE_KEYS and body["_v"] == SCHEMA_VERSION
+            if not (body.keys() == cls._WIRE_KEYS and body["_v"] == SCHEMA_VERSION
                     and body["_k"] == cls.KIND and type(robot) is int and type(seq) is int and type(w) is int
                     and type(h) is int and 0 <= robot < 2**63 and 0 <= seq < 2**63 and w > 0
                     and h > 0 and px <= MAX_PIXELS and type(stamp) is float and math.isfinite(stamp)

@@ -143,7 +143,8 @@ def test_camera_wire_built_by_from_arrays_matches_the_generic_encoding():
 
 
 _TRICKY = [8, 6, 8.0, 6.0, 2, 7, 1.5, 0, -8, 2**63, True, False, None, "camera", "odom", b"camera", SCHEMA_VERSION,
-           float(SCHEMA_VERSION), [144, 96], [144.0, 96.0], [144.0, 96], [144, 96.0], [True, 96], [144, 96, 0], [96, 144], bytes([144, 96]), math.inf, math.nan, 1.5e300]
+           float(SCHEMA_VERSION), [144, 96], [143, 96], [144.0, 96.0], [144.0, 96], [144, 96.0], [True, 96],
+           [144, 96, 0], [96, 144], bytes([144, 96]), math.inf, math.nan, 1.5e300]
 
 
 def _camera_fields(msg: Camera) -> tuple:
