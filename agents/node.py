@@ -24,6 +24,7 @@ from collections import OrderedDict
 import numpy as np
 
 from agents.core import FollowerCore, LeaderCore, LeaderState, Odometry, StepOutput
+from agents.perception.estimate import TIMED_PARTS
 from common.bus import Bus
 from common.config import FovguardConfig
 from common.geometry import PairState, Pose, pair_state
@@ -78,7 +79,7 @@ class AgentNode:
                       "foreign": 0, "stale_states": 0}
         self._compute_ms: list[float] = []  # frame received -> command published [ms]
         # of which the estimator's estimate() call and its parts [ms] (PerceptionEstimate.timings_ms)
-        self._estimate_ms: dict[str, list[float]] = {part: [] for part in ("total", "mlp", "tracker", "depth")}
+        self._estimate_ms: dict[str, list[float]] = {part: [] for part in TIMED_PARTS}
         self.seq = 0
         self.latest_leader: LeaderState | None = None
         bus.subscribe(self.keys.odom(robot), Odom, self._on_odom)

@@ -78,7 +78,7 @@ def quantize(model: BearingMLP, precision: Precision) -> nn.Module:
     if precision == "fp32":
         return model
     if precision not in get_args(Precision):
-        raise ValueError(f"unknown MLP precision {precision!r} (fp32, int8 or int4)")
+        raise ValueError(f"unknown MLP precision {precision!r} (one of {', '.join(get_args(Precision))})")
     first = "net.1"  # net.0 is the Flatten
     int8 = {name: torch.ao.quantization.default_dynamic_qconfig for name, m in model.named_modules()
             if isinstance(m, nn.Linear) and not (precision == "int4" and name == first)}

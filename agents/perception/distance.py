@@ -168,13 +168,10 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
 
 def make_tracker(pc: PerceptionConfig) -> cv2.Tracker:
     """CSRT tracker with the project's speed settings (48 px template, 5 scales, HOG and grey
-    features without colour names, no segmentation mask, two ADMM iterations): about 2.7 ms per
-    frame on one core instead of 17-26 ms with OpenCV's defaults, and about the same distance
-    error on a rendered drive (bench perception; the leader is a small rigid box, the scale
-    changes slowly). OpenCV's four ADMM iterations take 3.8 ms; in the 3-robot loop two take
-    4.0-4.1 against 5.3-5.4 ms, the 900-frame drives' L MAE is 1.24 / 1.74 cm (oval / night)
-    against 1.35 / 1.43, and the 10-robot chain's last pair keeps its margin to the FOV edge
-    (smallest barrier value 0.0525 against 0.0547 rad)."""
+    features without colour names, no segmentation mask, two ADMM iterations instead of four):
+    about 2.7 ms per frame on one core instead of 17-26 ms with OpenCV's defaults, for about the
+    same distance error on a rendered drive (the leader is a small rigid box, the scale changes
+    slowly). The measurements behind each setting are in the README (Model and decisions)."""
     params = cv2.TrackerCSRT_Params()
     params.template_size = float(pc.tracker_template_px)
     params.number_of_scales = int(pc.tracker_scales)

@@ -9,6 +9,9 @@ from typing import Protocol
 import numpy as np
 
 
+TIMED_PARTS = ("mlp", "tracker", "depth", "total")  # the keys of PerceptionEstimate.timings_ms (learned estimator)
+
+
 @dataclass
 class PerceptionEstimate:
     """Pair estimate of one frame, follower body frame.
@@ -26,7 +29,7 @@ class PerceptionEstimate:
     box: tuple[int, int, int, int] | None = None  # outer box (x0, y0, x1, y1) in frame pixels
     # 'ok', 'reinit', 'not_in_view', 'track_lost', 'no_detection', 'no_depth', 'implausible', 'bad_frame'
     status: str = "ok"
-    timings_ms: dict = field(default_factory=dict)  # {'mlp', 'tracker', 'depth', 'total'} [ms]
+    timings_ms: dict = field(default_factory=dict)  # TIMED_PARTS -> [ms]
 
     @property
     def has_fix(self) -> bool:

@@ -60,6 +60,7 @@ def run(args: argparse.Namespace) -> dict:
 
     from agents.perception.bearing import BearingEstimator
     from agents.perception.drive import DriveSpec, drive_states
+    from agents.perception.estimate import TIMED_PARTS
     from agents.perception.estimator import LearnedEstimator
     from common.config import MlpPrecision, load_config
     from common.geometry import follower_pose_for
@@ -89,7 +90,7 @@ def run(args: argparse.Namespace) -> dict:
             frames.append((f.rgb, f.depth))
     est = estimator(False)
     runs = timed(est)
-    t = {k: [e.timings_ms[k] for e in runs] for k in ("mlp", "tracker", "depth", "total")}
+    t = {k: [e.timings_ms[k] for e in runs] for k in TIMED_PARTS}
     in_view = sum(e.in_view for e in runs)
     concurrent = estimator(True)
     concurrent_ms = [e.timings_ms["total"] for e in timed(concurrent)]
