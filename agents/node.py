@@ -51,7 +51,9 @@ def make_estimator(kind: str, cfg: FovguardConfig, model_path: str | None, seed:
 
         if not model_path:
             raise ValueError("--estimator learned needs --model PATH")
-        return LearnedEstimator(model_path, cfg)
+        learned = LearnedEstimator(model_path, cfg)
+        learned.warm_up()  # before the process announces itself: the first frame is then a usual one
+        return learned
     raise ValueError(f"unknown estimator {kind!r}: expected 'learned' or 'oracle'")
 
 

@@ -251,6 +251,11 @@ class RuntimeConfig(_Model):
         "followers", description="whose cameras are rendered: robot 0 has no leader to look at"
     )
     rerun_image_every: int = Field(3, ge=1, le=1000, description="log every k-th camera image to Rerun")
+    cpu_latency_us: int = Field(
+        0, ge=-1, le=2_000_000_000,
+        description="PM QoS CPU wake-up latency [us] each process requests on the real-time clock "
+        "(deploy.cpu_latency; 0 = idle CPUs poll, -1 = no request)",
+    )
 
 
 class FovguardConfig(_Model):

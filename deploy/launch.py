@@ -30,6 +30,7 @@ from common.bus import Bus
 from common.config import ConfigError, FovguardConfig, load_config
 from common.geometry import Pose, pair_state
 from common.messages import Diag, Stats, Truth
+from deploy.cpu_latency import realtime_cpu_latency
 
 PAIR_KEYS = ("sent", "dropped", "delivered")
 
@@ -111,7 +112,8 @@ def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun
     from sim.node import SimNode, percentiles
 
     stop = stop_on_signals()
-    with Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s) as bus:
+    with (realtime_cpu_latency(cfg.runtime, "fovguard sim"),
+          Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s) as bus):
         node = SimNode(cfg, env, robots, bus, duration_s, Recorder(cfg.bus.run, rerun), seed=seed)
         freeze_startup_objects()
         bus.announce()
@@ -138,7 +140,8 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
 
     stop = stop_on_signals()
     route = OvalRoute(cfg.scenario.route_straight_m, cfg.scenario.route_radius_m)
-    with Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s) as bus:
+    with (realtime_cpu_latency(cfg.runtime, f"fovguard agent {robot}"),
+          Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s) as bus):
         node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun))
         freeze_startup_objects()
         bus.announce()

@@ -88,8 +88,9 @@ def straight_ahead_model(tmp_path_factory):
     return path
 
 
-def test_concurrent_tracker_gives_the_sequential_results(straight_ahead_model):
-    """The CSRT step on its own thread changes when it runs, not what the estimator returns."""
+@pytest.fixture(scope="module")
+def drive_frames():
+    """60 rendered (rgb, depth) frames of a drive with the leader in view, near the centre."""
     spec = DriveSpec(n_frames=60, seed=4, alpha_amp_rad=0.2, phi_amp_rad=0.05, L_range_m=(1.2, 2.5))
     frames = []
     with World("oval", CFG, 2) as w:
@@ -98,6 +99,29 @@ def test_concurrent_tracker_gives_the_sequential_results(straight_ahead_model):
             w.set_poses([leader, follower_pose_for(leader, state, CFG.controller.d_m)])
             f = w.render(1)
             frames.append((f.rgb, f.depth))
+    return frames
+
+
+def _outputs(estimates: list[PerceptionEstimate]) -> list[tuple]:
+    return [(e.status, e.box, e.L_raw, e.phi_raw, e.L, e.phi) for e in estimates]
+
+
+def test_warm_up_leaves_no_trace(straight_ahead_model, drive_frames):
+    """The robot process warms the estimator up before its first frame: same results after it."""
+    runs = []
+    for warm in (False, True):
+        est = LearnedEstimator(straight_ahead_model, CFG, torch_threads=None)
+        if warm:
+            est.warm_up()
+            assert not est.distance.tracking and math.isnan(est.L_filter.value) and est.bad_frames == 0
+        runs.append(_outputs([est.estimate(rgb, depth) for rgb, depth in drive_frames]))
+    assert sum(r[0] == "ok" for r in runs[0]) > 40  # a held track: the tracker ran
+    np.testing.assert_equal(runs[1], runs[0])
+
+
+def test_concurrent_tracker_gives_the_sequential_results(straight_ahead_model, drive_frames):
+    """The CSRT step on its own thread changes when it runs, not what the estimator returns."""
+    frames = drive_frames
     runs = {}
     for concurrent in (False, True):
         cfg = load_config(overrides={"perception.concurrent_tracker": concurrent})

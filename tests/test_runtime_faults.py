@@ -14,6 +14,7 @@ import numpy as np
 from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
+from deploy.cpu_latency import DEVICE
 from deploy.recording import verify
 
 SHORT = """
@@ -165,6 +166,12 @@ def _processes_of(run: str) -> list[int]:
     return pids
 
 
+def _holds_cpu_latency(pid: int) -> bool:
+    """Whether process pid has the PM QoS device open."""
+    fds = Path(f"/proc/{pid}/fd")
+    return any(os.path.realpath(fd) == str(DEVICE) for fd in fds.iterdir())
+
+
 def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
     run, port = f"sigint{os.getpid()}", _port()
     cfg = tmp_path / "short.toml"
@@ -178,6 +185,8 @@ def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
         ticks = _watch_clock(bus)
         assert _wait(lambda: ticks and ticks[-1].stamp > 1.0, 120), "the chain never started"
         assert len(_processes_of(run)) == 5  # launcher, sim, three robots
+        if os.access(DEVICE, os.W_OK):  # on the real-time clock sim and robots hold a CPU latency request
+            assert sorted(_holds_cpu_latency(pid) for pid in _processes_of(run)) == [False] + [True] * 4
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
     finally:

@@ -269,6 +269,15 @@ class DistanceEstimator:
                 return "implausible"
         return "ok"
 
+    def warm_up(self, rgb: np.ndarray, depth: np.ndarray) -> None:
+        """Initialise and update a CSRT track on the frame's central box and measure its depth
+        once, keeping nothing: the first call of each pays lazy set-up that would otherwise
+        land on the first camera frame."""
+        h, w = depth.shape
+        box = (w // 2 - w // 8, h // 2 - h // 8, w // 2 + w // 8, h // 2 + h // 8)
+        ScaledTracker(self.pc, rgb, box).update(rgb)
+        box_range(depth, box, Intrinsics.for_frame(self.cam_cfg, w, h), self.pc)
+
     def track(self, rgb: np.ndarray) -> TrackStep | None:
         """The CSRT step of the held track on this frame (None without a track). It needs no
         bearing, so it can run while the MLP classifies the same frame (LearnedEstimator);

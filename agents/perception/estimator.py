@@ -65,6 +65,15 @@ class LearnedEstimator:
             self._worker.shutdown(wait=True)
             self._worker = None
 
+    def warm_up(self) -> None:
+        """Run the MLP, a CSRT track and the depth step once on a synthetic frame, changing no
+        state: their first calls take lazy set-up (torch kernels, OpenCV buffers) that made a
+        robot's first frame cost twice a later one, so its next frames queued and one was skipped."""
+        cam = self.cfg.camera
+        rgb = np.random.default_rng(0).integers(0, 256, (cam.height_px, cam.width_px, 3), dtype=np.uint8)
+        self.bearing.read(rgb)
+        self.distance.warm_up(rgb, np.full((cam.height_px, cam.width_px), 2.0, np.float32))
+
     def reset(self) -> None:
         """Forget the track and the filter states (e.g. a new run)."""
         self.distance.reset()

@@ -8,7 +8,9 @@
    MLP, tracker and depth parts.
 2. bus_over_raw: for the same camera payload, median latency of Bus.publish -> decoded,
    validated handler over median latency of a raw Zenoh put -> callback, both over loopback
-   sessions in this process, measured interleaved so that machine noise hits both alike.
+   sessions in this process, measured interleaved so that machine noise hits both alike,
+   under the CPU latency request the run's processes make (deploy.cpu_latency; its status is
+   in cpu_latency).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import zenoh
 from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera
+from deploy.cpu_latency import realtime_cpu_latency
 
 FOLLOWER_TIMINGS = ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms", "estimate_p99_ms",
                     "estimate_mlp_p50_ms", "estimate_tracker_p50_ms", "estimate_depth_p50_ms")
@@ -116,7 +119,8 @@ def run(args: argparse.Namespace) -> dict:
     rng = np.random.default_rng(0)
     payload = Camera.from_arrays(1, 0, 0.0, rng.integers(0, 256, (cam.height_px, cam.width_px, 3), dtype=np.uint8),
                                  rng.uniform(0.6, 8.0, (cam.height_px, cam.width_px)).astype(np.float32))
-    over = bus_vs_raw(payload, args.samples)
+    with realtime_cpu_latency(cfg.runtime, "fovguard bench loop") as cpu_latency:
+        over = bus_vs_raw(payload, args.samples)
     return {
         "e2e_ms": m["e2e_ms"],
         "skipped_frames": m["skipped_frames"],
@@ -130,6 +134,7 @@ def run(args: argparse.Namespace) -> dict:
         "followers_ms": {name: {k: round(c[k], 2) for k in FOLLOWER_TIMINGS if k in c}
                          for name, c in sorted(m["counters"].items()) if name.startswith("robot/") and name != "robot/0"},
         "completed": m["completed"],
+        "cpu_latency": {"requested_us": cfg.runtime.cpu_latency_us, "status": cpu_latency},
         "goals": {"e2e_p50_ms": 15.0, "e2e_p99_ms": 40.0, "skipped_frames": 0, "realtime_factor_min": 0.98,
                   "bus_over_raw_max": 1.2},
     }

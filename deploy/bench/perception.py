@@ -8,6 +8,8 @@ at perception.mlp_precision. Side by side in the same run:
 - `paced_total_ms`: the whole call with the frames spaced at the camera rate, as a robot gets
   them (between two frames the host's caches lose the MLP's weights, so this is the figure the
   loop sees);
+- `paced_awake_total_ms`: the same while the process holds the CPU latency request a robot
+  process makes on the real-time clock (deploy.cpu_latency; `cpu_latency` says whether it was held);
 - `mlp_ms_by_precision`: the MLP alone at fp32, int8 and int4, back to back and paced;
 - `total_concurrent_tracker_ms`: the tracker on its own thread (perception.concurrent_tracker,
   for a robot process with a spare core).
@@ -22,6 +24,7 @@ from typing import get_args
 import numpy as np
 
 from deploy.cli import UsageError
+from deploy.cpu_latency import realtime_cpu_latency
 
 HELP = "per-frame milliseconds of the learned estimator (MLP, tracker, depth, total) on one thread"
 
@@ -96,6 +99,8 @@ def run(args: argparse.Namespace) -> dict:
     concurrent_ms = [e.timings_ms["total"] for e in timed(concurrent)]
     concurrent.close()
     paced_ms = [e.timings_ms["total"] for e in timed(est, 1.0 / cfg.camera.rate_hz)]
+    with realtime_cpu_latency(cfg.runtime, "fovguard bench perception") as cpu_latency:
+        awake_ms = [e.timings_ms["total"] for e in timed(est, 1.0 / cfg.camera.rate_hz)]
     by_precision = {}
     for precision in get_args(MlpPrecision):
         mlp = BearingEstimator(est.bearing_model, est.classes, precision=precision, mlp_size=est.bearing.mlp_size)
@@ -111,6 +116,8 @@ def run(args: argparse.Namespace) -> dict:
         "depth_ms": _stats(t["depth"]),
         "total_ms": _stats(t["total"]),
         "paced_total_ms": _stats(paced_ms),
+        "paced_awake_total_ms": _stats(awake_ms),
+        "cpu_latency": {"requested_us": cfg.runtime.cpu_latency_us, "status": cpu_latency},
         "mlp_ms_by_precision": by_precision,
         "total_concurrent_tracker_ms": _stats(concurrent_ms),
         "precision": cfg.perception.mlp_precision,
