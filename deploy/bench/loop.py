@@ -10,7 +10,8 @@
    validated handler over median latency of a raw Zenoh put -> callback, both over loopback
    sessions in this process, measured interleaved so that machine noise hits both alike,
    under the CPU latency request the run's processes make (deploy.cpu_latency; its status is
-   in cpu_latency).
+   in cpu_latency), and again without it (`bus_over_raw_without_cpu_latency_request`): CPUs
+   that stay awake make raw Zenoh about three times faster, the bus's decode less so.
 """
 
 from __future__ import annotations
@@ -121,12 +122,15 @@ def run(args: argparse.Namespace) -> dict:
                                  rng.uniform(0.6, 8.0, (cam.height_px, cam.width_px)).astype(np.float32))
     with realtime_cpu_latency(cfg.runtime, "fovguard bench loop") as cpu_latency:
         over = bus_vs_raw(payload, args.samples)
+    idle = bus_vs_raw(payload, args.samples)  # no request: CPUs may halt between two messages
     return {
         "e2e_ms": m["e2e_ms"],
         "skipped_frames": m["skipped_frames"],
         "realtime_factor": m["realtime_factor"],
         "bus_over_raw": over["ratio"],
         "bus_over_raw_detail": over,
+        "bus_over_raw_without_cpu_latency_request": idle["ratio"],
+        "bus_over_raw_without_cpu_latency_request_detail": idle,
         "robots": args.robots,
         "estimator": args.estimator,
         "camera": {"width_px": cam.width_px, "height_px": cam.height_px, "rate_hz": cam.rate_hz},
