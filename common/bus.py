@@ -126,7 +126,6 @@ class Bus:
         self.name = name
         self.session = open_session(cfg, role, timeout_s)
         self.rejected: Counter[str] = Counter()
-        self.received: Counter[str] = Counter()
         self.handler_errors = 0
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -171,8 +170,6 @@ class Bus:
                 with self._lock:
                     self.rejected[key] += 1
                 return
-            with self._lock:
-                self.received[key] += 1
             try:
                 handler(msg)
             except Exception as err:  # a handler bug must not kill Zenoh's thread silently

@@ -3,7 +3,8 @@
 Every payload is a 4-byte little-endian length, a msgpack map {"_v": SCHEMA_VERSION, "_k":
 <kind>, <field>: <value>, ...} of that length, then the message's large byte fields (Camera
 images) back to back, their sizes listed in the map under "_b" so that they are decoded as
-zero-copy views instead of being copied out of msgpack. A
+zero-copy views instead of being copied out of msgpack (a Camera payload writes every number
+of its map at full width, so a well-formed frame is read at fixed offsets: Camera.decode). A
 payload of another version, another kind, with a missing, extra or ill-typed field, a
 non-finite number where a finite one is needed, or an image whose byte count does not match
 its shape fails `decode` with DecodeError (the bus drops and counts it; nothing raises into a
@@ -189,6 +190,35 @@ class Message:
         return f"{cls.KIND}: missing {sorted(names - keys)} extra {sorted(keys - names)}"
 
 
+def _camera_header_layout() -> tuple[struct.Struct, tuple[bytes, ...]]:
+    """The start of a Camera payload: the 4-byte length and the msgpack map {"_v", "_k", "robot",
+    "seq", "stamp", "width", "height", "_b": [rgb bytes, depth bytes]}, every number at full width
+    (uint64, float64), so each value sits at a fixed offset. Returns the Struct (big-endian, as
+    msgpack) whose even items are the constant bytes between the values, and those bytes."""
+    u64, f64, key = b"\xcf", b"\xcb", msgpack.packb
+    consts = [
+        b"\x88" + key("_v") + key(SCHEMA_VERSION) + key("_k") + key("camera") + key("robot") + u64,  # map of 8
+        key("seq") + u64, key("stamp") + f64, key("width") + u64, key("height") + u64,
+        key("_b") + b"\x92" + u64, u64,  # array of 2
+    ]
+    head = struct.Struct(">" + "".join(f"{len(c)}s{v}" for c, v in zip(consts, "QQdQQQQ")))
+    consts[0] = _HEAD.pack(head.size) + consts[0]  # the payload's length prefix is constant too
+    return struct.Struct(">" + "".join(f"{len(c)}s{v}" for c, v in zip(consts, "QQdQQQQ"))), tuple(consts)
+
+
+_CAMERA_HEAD, _CAMERA_CONSTS = _camera_header_layout()
+_CAMERA_END = _CAMERA_HEAD.size  # where a Camera payload's images start
+
+
+def _camera_head(robot: int, seq: int, stamp: float, width: int, height: int) -> bytes:
+    """Length prefix and fixed-width header of a Camera payload (ValueError for what it cannot hold)."""
+    if not (0 <= robot < 2**63 and 0 <= seq < 2**63 and 0 <= width < 2**63 and 0 <= height < 2**63):
+        raise ValueError(f"robot {robot}, seq {seq}, {width}x{height}: expected non-negative 63-bit integers")
+    n = width * height
+    values = (robot, seq, float(stamp), width, height, 3 * n, 2 * n)
+    return _CAMERA_HEAD.pack(*(x for pair in zip(_CAMERA_CONSTS, values) for x in pair))
+
+
 @dataclass(frozen=True, repr=False)
 class Camera(Message):
     """One RGB-D frame of robot `robot`'s body-fixed camera, stamped with simulation time [s]."""
@@ -215,34 +245,30 @@ class Camera(Message):
 
         Frames are the bulk of the traffic, and they arrive on a thread woken from idle, where
         every Python call runs from cold caches: there the generic field-by-field checks take
-        55-75 us of a 96 kB frame's 0.3 ms trip, the short path 40-47 us. Anything it does not
-        accept outright (an int stamp, any defect) takes the generic path and its error."""
+        55-75 us of a 96 kB frame's trip. `from_arrays` writes the header's numbers at full
+        width (the same msgpack map), so one struct unpack at fixed offsets reads such a frame.
+        Anything else (another encoder's header, any defect) takes the generic path and its error."""
         msg = cls._decode_well_formed(data)
         return msg if msg is not None else super().decode(data)
 
     @classmethod
     def _decode_well_formed(cls, data: bytes) -> "Camera | None":
-        """The frame in `data` if every check passes on the first try, else None (never raises)."""
+        """The frame in `data` if its header is the fixed-width one of `from_arrays` and every
+        value in it is valid, else None (never raises)."""
         try:
-            n = len(data)
-            end = _HEAD.size + _HEAD.unpack_from(data)[0]
-            body = msgpack.unpackb(data[_HEAD.size:end], raw=False, strict_map_key=True)
-            robot, seq, stamp, w, h = body["robot"], body["seq"], body["stamp"], body["width"], body["height"]
-            n_rgb, n_depth = body["_b"]
-            px = w * h
-            if not (body.keys() == cls._WIRE_KEYS and body["_v"] == SCHEMA_VERSION
-                    and body["_k"] == cls.KIND and type(robot) is int and type(seq) is int and type(w) is int
-                    and type(h) is int and 0 <= robot < 2**63 and 0 <= seq < 2**63 and w > 0
-                    and h > 0 and px <= MAX_PIXELS and type(stamp) is float and math.isfinite(stamp)
-                    and type(body["_b"]) is list and type(n_rgb) is int and type(n_depth) is int
-                    and n_rgb == 3 * px and n_depth == 2 * px and end + 5 * px == n):
-                return None
-        except Exception:
+            t = _CAMERA_HEAD.unpack_from(data)
+        except struct.error:  # shorter than that header
             return None
-        view = memoryview(data)
+        robot, seq, stamp, w, h, n_rgb, n_depth = t[1::2]
+        px = w * h  # unsigned: > 0 when both are
+        if not (t[::2] == _CAMERA_CONSTS and robot < 2**63 and seq < 2**63 and 0 < px <= MAX_PIXELS
+                and stamp - stamp == 0.0  # finite
+                and n_rgb == 3 * px and n_depth == 2 * px and len(data) == _CAMERA_END + 5 * px):
+            return None
+        view = memoryview(data).toreadonly()
         msg = object.__new__(cls)
         msg.__dict__.update(robot=robot, seq=seq, stamp=stamp, width=w, height=h,
-                            rgb=view[end:end + 3 * px].toreadonly(), depth_mm=view[end + 3 * px:].toreadonly())
+                            rgb=view[_CAMERA_END:_CAMERA_END + 3 * px], depth_mm=view[_CAMERA_END + 3 * px:])
         return msg
 
     def validate(self) -> None:
@@ -262,15 +288,9 @@ class Camera(Message):
         if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
             raise ValueError(f"rgb {rgb.shape} {rgb.dtype} does not match depth {depth_m.shape}")
         n = h * w
-        head = msgpack.packb(
-            {"_v": SCHEMA_VERSION, "_k": cls.KIND, "robot": robot, "seq": seq, "stamp": float(stamp),
-             "width": w, "height": h, "_b": [3 * n, 2 * n]},
-            use_bin_type=True,
-        )
-        off = _HEAD.size + len(head)
+        off = _CAMERA_END
         wire = bytearray(off + 5 * n)
-        _HEAD.pack_into(wire, 0, len(head))
-        wire[_HEAD.size:off] = head
+        wire[:off] = _camera_head(robot, seq, stamp, w, h)
         np.frombuffer(wire, np.uint8, 3 * n, off).reshape(h, w, 3)[...] = rgb
         mm = np.frombuffer(wire, "<u2", n, off + 3 * n).reshape(h, w)
         metres = np.nan_to_num(np.asarray(depth_m, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
@@ -281,8 +301,11 @@ class Camera(Message):
         return msg
 
     def encode(self) -> bytes | bytearray:
+        """The payload from_arrays built, or the same layout from the fields."""
         wire = self.__dict__.get("_wire")
-        return wire if wire is not None else super().encode()
+        if wire is not None:
+            return wire
+        return b"".join([_camera_head(self.robot, self.seq, self.stamp, self.width, self.height), self.rgb, self.depth_mm])
 
     def rgb_array(self) -> np.ndarray:
         """(H, W, 3) uint8, read-only view of the payload."""

@@ -151,51 +151,89 @@ def _camera_fields(msg: Camera) -> tuple:
     return msg.robot, msg.seq, msg.stamp, msg.width, msg.height, bytes(msg.rgb), bytes(msg.depth_mm)
 
 
-def _check_short_path_agrees(body: dict, blobs: bytes) -> bool:
+def _check_short_path_agrees(data: bytes) -> bool:
     """Camera.decode and its short path agree with the generic decode on this payload; True if the short path took it."""
     from common.messages import Message
 
-    data = _frame(body, blobs)
     try:
         generic = _camera_fields(Message.decode.__func__(Camera, data))
     except DecodeError:
         generic = None
     short = Camera._decode_well_formed(data)
     if short is not None:
-        assert _camera_fields(short) == generic, body
+        assert _camera_fields(short) == generic, data[:120]
     try:
-        assert _camera_fields(Camera.decode(data)) == generic, body
+        assert _camera_fields(Camera.decode(data)) == generic, data[:120]
     except DecodeError:
-        assert generic is None, body
+        assert generic is None, data[:120]
     return short is not None
 
 
+def _fixed(values: tuple, consts: tuple | None = None, blobs: bytes | None = None, head_len: int | None = None) -> bytes:
+    """A payload with from_arrays' fixed-width header holding values (robot, seq, stamp, width,
+    height, rgb bytes, depth bytes); blobs default to the byte counts in values."""
+    from common.messages import _CAMERA_CONSTS, _CAMERA_HEAD
+
+    head = _CAMERA_HEAD.pack(*(x for pair in zip(consts or _CAMERA_CONSTS, values) for x in pair))
+    if head_len is not None:  # the length prefix
+        head = head_len.to_bytes(4, "little") + head[4:]
+    return head + (bytes(values[5] + values[6]) if blobs is None else blobs)
+
+
+_BASE = (2, 7, 1.5, 8, 6, 144, 96)  # _examples()[0]
+_INTS = [0, 1, 2, 5, 6, 8, 96, 143, 144, 145, 2**32, 2**63 - 1, 2**63, 2**64 - 1]
+_FLOATS = [0.0, -0.0, 1.5, -1.5, 5e-324, 1.5e300, math.inf, -math.inf, math.nan]
+
+
+def test_camera_frames_from_arrays_take_the_short_path():
+    assert bytes(_examples()[0].encode()) == _fixed(_BASE, blobs=_split(_examples()[0].encode())[1])
+    for shape in ((6, 8), (120, 160), (1, 1)):
+        msg = Camera.from_arrays(3, 11, 2.5, np.zeros((*shape, 3), np.uint8), np.full(shape, 2.0, np.float32))
+        assert _check_short_path_agrees(bytes(msg.encode()))
+    with pytest.raises(ValueError, match="non-negative 63-bit"):
+        Camera.from_arrays(-1, 0, 0.0, np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), np.float32))
+
+
 def test_camera_short_path_accepts_only_what_the_generic_decode_accepts():
-    body, blobs = _split(_examples()[0].encode())
-    assert _check_short_path_agrees(body, blobs)  # a well-formed frame takes the short path
-    for key in [*body, "x"]:
-        for value in _TRICKY:
-            _check_short_path_agrees({**body, key: value}, blobs)
-        _check_short_path_agrees({k: v for k, v in body.items() if k != key}, blobs)
+    from common.messages import _CAMERA_CONSTS
+
+    blobs = _split(_examples()[0].encode())[1]
+    assert _check_short_path_agrees(_fixed(_BASE, blobs=blobs))
+    for slot in range(7):  # every value, with the blobs of the example (so a size change is a mismatch)
+        for value in _FLOATS if slot == 2 else _INTS:
+            _check_short_path_agrees(_fixed(_BASE[:slot] + (value,) + _BASE[slot + 1:], blobs=blobs))
+    for i, const in enumerate(_CAMERA_CONSTS):  # every constant byte changed
+        for j in range(len(const)):
+            for flip in (1, 0x80):
+                changed = const[:j] + bytes([const[j] ^ flip]) + const[j + 1:]
+                consts = _CAMERA_CONSTS[:i] + (changed,) + _CAMERA_CONSTS[i + 1:]
+                assert not _check_short_path_agrees(_fixed(_BASE, consts, blobs))
+    for n in (110, 112, 0, 2**32 - 1):  # a header length that is not the header's (111)
+        assert not _check_short_path_agrees(_fixed(_BASE, blobs=blobs, head_len=n))
     for cut in (-3, -1, 1, 3):
-        _check_short_path_agrees(body, blobs[:cut] if cut < 0 else blobs + b"\x00" * cut)
-    _check_short_path_agrees({**body, "width": 6, "height": 8}, blobs)  # same pixels, other shape: valid
-    _check_short_path_agrees({**body, "stamp": 2}, blobs)  # an int stamp is valid (generic path)
-    for empty in ("width", "height"):  # no pixels, no bytes
-        _check_short_path_agrees({**body, empty: 0, "_b": [0, 0]}, b"")
+        assert not _check_short_path_agrees(_fixed(_BASE, blobs=blobs[:cut] if cut < 0 else blobs + bytes(cut)))
+    assert _check_short_path_agrees(_fixed((2, 7, 1.5, 6, 8, 144, 96), blobs=blobs))  # same pixels, other shape
+    for empty in ((2, 7, 1.5, 0, 6, 0, 0), (2, 7, 1.5, 8, 0, 0, 0)):  # no pixels, no bytes
+        assert not _check_short_path_agrees(_fixed(empty))
     w, h = 1921, 1080  # one pixel row more than the largest frame, with the bytes to match
-    _check_short_path_agrees({**body, "width": w, "height": h, "_b": [3 * w * h, 2 * w * h]}, bytes(5 * w * h))
+    assert not _check_short_path_agrees(_fixed((2, 7, 1.5, w, h, 3 * w * h, 2 * w * h)))
+    for cut in (0, 4, 50, 114, 115):  # shorter than the fixed header, or no images
+        _check_short_path_agrees(_fixed(_BASE, blobs=blobs)[:cut])
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.dictionaries(st.sampled_from(["_v", "_k", "_b", "robot", "seq", "stamp", "width", "height", "x"]),
-                       st.one_of(st.sampled_from(_TRICKY), st.integers(-2**63, 2**64 - 1), st.floats()), max_size=3))
-def test_camera_short_path_agrees_on_combined_changes(changes):
+@given(st.tuples(*[st.integers(0, 2**64 - 1)] * 2, st.floats(), *[st.integers(0, 2**64 - 1)] * 4).filter(
+    lambda v: v[5] + v[6] < 10**6))
+def test_camera_short_path_agrees_on_any_header_values(values):
+    _check_short_path_agrees(_fixed(values))
+
+
+def test_camera_frames_of_another_encoder_take_the_generic_path():
+    """The generic encoding of the same fields, and its single-key changes: decode as before."""
     body, blobs = _split(_examples()[0].encode())
-    _check_short_path_agrees({**body, **changes}, blobs)
-
-
-def test_camera_short_path_takes_well_formed_frames():
-    for shape in ((6, 8), (120, 160), (1, 1)):
-        msg = Camera.from_arrays(3, 11, 2.5, np.zeros((*shape, 3), np.uint8), np.full(shape, 2.0, np.float32))
-        assert _check_short_path_agrees(*_split(bytes(msg.encode())))
+    assert not _check_short_path_agrees(_frame(body, blobs))
+    assert Camera.decode(_frame(body, blobs)).width == 8
+    for key in [*body, "x"]:
+        for value in _TRICKY:
+            _check_short_path_agrees(_frame({**body, key: value}, blobs))
+        _check_short_path_agrees(_frame({k: v for k, v in body.items() if k != key}, blobs))
