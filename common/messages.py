@@ -190,33 +190,19 @@ class Message:
         return f"{cls.KIND}: missing {sorted(names - keys)} extra {sorted(keys - names)}"
 
 
-def _camera_header_layout() -> tuple[struct.Struct, tuple[bytes, ...]]:
+def _camera_header_layout(kind: str) -> tuple[struct.Struct, tuple[bytes, ...]]:
     """The start of a Camera payload: the 4-byte length and the msgpack map {"_v", "_k", "robot",
     "seq", "stamp", "width", "height", "_b": [rgb bytes, depth bytes]}, every number at full width
     (uint64, float64), so each value sits at a fixed offset. Returns the Struct (big-endian, as
     msgpack) whose even items are the constant bytes between the values, and those bytes."""
     u64, f64, key = b"\xcf", b"\xcb", msgpack.packb
     consts = [
-        b"\x88" + key("_v") + key(SCHEMA_VERSION) + key("_k") + key("camera") + key("robot") + u64,  # map of 8
+        b"\x88" + key("_v") + key(SCHEMA_VERSION) + key("_k") + key(kind) + key("robot") + u64,  # map of 8
         key("seq") + u64, key("stamp") + f64, key("width") + u64, key("height") + u64,
         key("_b") + b"\x92" + u64, u64,  # array of 2
     ]
-    head = struct.Struct(">" + "".join(f"{len(c)}s{v}" for c, v in zip(consts, "QQdQQQQ")))
-    consts[0] = _HEAD.pack(head.size) + consts[0]  # the payload's length prefix is constant too
+    consts[0] = _HEAD.pack(sum(map(len, consts)) + 7 * 8) + consts[0]  # the length prefix is constant too
     return struct.Struct(">" + "".join(f"{len(c)}s{v}" for c, v in zip(consts, "QQdQQQQ"))), tuple(consts)
-
-
-_CAMERA_HEAD, _CAMERA_CONSTS = _camera_header_layout()
-_CAMERA_END = _CAMERA_HEAD.size  # where a Camera payload's images start
-
-
-def _camera_head(robot: int, seq: int, stamp: float, width: int, height: int) -> bytes:
-    """Length prefix and fixed-width header of a Camera payload (ValueError for what it cannot hold)."""
-    if not (0 <= robot < 2**63 and 0 <= seq < 2**63 and 0 <= width < 2**63 and 0 <= height < 2**63):
-        raise ValueError(f"robot {robot}, seq {seq}, {width}x{height}: expected non-negative 63-bit integers")
-    n = width * height
-    values = (robot, seq, float(stamp), width, height, 3 * n, 2 * n)
-    return _CAMERA_HEAD.pack(*(x for pair in zip(_CAMERA_CONSTS, values) for x in pair))
 
 
 @dataclass(frozen=True, repr=False)
@@ -317,6 +303,19 @@ class Camera(Message):
         depth = mm.astype(np.float32) / 1000.0
         depth[mm == 0] = np.nan
         return depth
+
+
+_CAMERA_HEAD, _CAMERA_CONSTS = _camera_header_layout(Camera.KIND)
+_CAMERA_END = _CAMERA_HEAD.size  # where a Camera payload's images start
+
+
+def _camera_head(robot: int, seq: int, stamp: float, width: int, height: int) -> bytes:
+    """Length prefix and fixed-width header of a Camera payload (ValueError for what it cannot hold)."""
+    if not (0 <= robot < 2**63 and 0 <= seq < 2**63 and 0 <= width < 2**63 and 0 <= height < 2**63):
+        raise ValueError(f"robot {robot}, seq {seq}, {width}x{height}: expected non-negative 63-bit integers")
+    n = width * height
+    values = (robot, seq, float(stamp), width, height, 3 * n, 2 * n)
+    return _CAMERA_HEAD.pack(*(x for pair in zip(_CAMERA_CONSTS, values) for x in pair))
 
 
 @dataclass(frozen=True)
