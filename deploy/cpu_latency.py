@@ -36,12 +36,12 @@ def cpu_latency_request(latency_us: int, device: Path = DEVICE) -> Iterator[str]
         yield f"cannot open {device}: {err.strerror}"
         return
     try:
-        try:
-            os.write(fd, struct.pack("=i", int(latency_us)))
-        except OSError as err:
-            yield f"cannot write {device}: {err.strerror}"
-            return
-        yield "held"
+        os.write(fd, struct.pack("=i", int(latency_us)))
+        status = "held"
+    except OSError as err:
+        status = f"cannot write {device}: {err.strerror}"
+    try:
+        yield status
     finally:
         os.close(fd)
 

@@ -122,7 +122,8 @@ def run(args: argparse.Namespace) -> dict:
                                  rng.uniform(0.6, 8.0, (cam.height_px, cam.width_px)).astype(np.float32))
     with realtime_cpu_latency(cfg.runtime, "fovguard bench loop") as cpu_latency:
         over = bus_vs_raw(payload, args.samples)
-    idle = bus_vs_raw(payload, args.samples)  # no request: CPUs may halt between two messages
+    # again without the request (CPUs may halt between two messages), unless none was held
+    idle = bus_vs_raw(payload, args.samples) if cpu_latency == "held" else over
     return {
         "e2e_ms": m["e2e_ms"],
         "skipped_frames": m["skipped_frames"],
