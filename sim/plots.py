@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.config import FovguardConfig  # noqa: E402
+from sim.scenario import StageSchedule  # noqa: E402
 
 _STYLE = {"cbf": dict(color="tab:blue", ls="-", lw=1.6), "baseline": dict(color="tab:orange", ls="--", lw=1.6)}
 _LABEL = {"cbf": "CBF-QP (proposed)", "baseline": "baseline (no filter)"}
@@ -32,7 +33,7 @@ def plot_pairs(
     cols, blocks = min(len(pairs), PAIRS_PER_ROW), -(-len(pairs) // PAIRS_PER_ROW)
     fig, axes = plt.subplots(3 * blocks, cols, figsize=(6.2 * cols, 7.5 * blocks), sharex=True, squeeze=False)
     psi, cam = cfg.camera.psi_max_rad, cfg.camera
-    starts = np.cumsum([s.duration_s for s in cfg.scenario.stages])[:-1]
+    spans = StageSchedule.from_config(cfg.scenario).spans_until(max(float(np.asarray(a["t"])[-1]) for a in runs.values()))
     for c in range(len(pairs), blocks * cols):  # empty places of the last row
         for ax in axes[3 * (c // cols): 3 * (c // cols) + 3, c % cols]:
             ax.set_visible(False)
@@ -54,10 +55,10 @@ def plot_pairs(
         for bound in (-psi, psi):
             ax_p.axhline(bound, color="k", ls="--", lw=1.0, label="FOV bound" if bound > 0 else None)
         for ax in (ax_a, ax_L, ax_p):
-            for s in starts:
-                ax.axvline(s, color="0.5", ls=":", lw=1.0)
+            for lo, _ in spans[1:]:
+                ax.axvline(lo, color="0.5", ls=":", lw=1.0)
             ax.grid(alpha=0.3)
-        for k, (lo, hi) in enumerate(zip(np.r_[0.0, starts], np.r_[starts, t[-1]])):
+        for k, (lo, hi) in enumerate(spans):
             ax_a.text((lo + hi) / 2, 1.02, f"stage {k + 1}", transform=ax_a.get_xaxis_transform(), ha="center", fontsize=9)
         ax_a.set_ylabel("alpha [rad]")
         ax_L.set_ylabel("L [m]")

@@ -111,6 +111,11 @@ class StageSchedule:
     def duration_s(self) -> float:
         return float(self.starts[-1])
 
+    def spans_until(self, t_end: float) -> list[tuple[float, float]]:
+        """(start, end) [s] of each stage that began before t_end, the last one cut at t_end
+        (a run shorter than the schedule plots only the stages it ran)."""
+        return [(float(lo), float(min(hi, t_end))) for lo, hi in zip(self.starts[:-1], self.starts[1:]) if lo < t_end]
+
     def index_at(self, t: float) -> int:
         """Index of the stage running at time t [s]."""
         k = int(np.searchsorted(self.starts, t, side="right")) - 1

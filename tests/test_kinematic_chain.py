@@ -124,3 +124,12 @@ def test_chain_starts_on_the_route_at_the_spacing(n):
         assert abs(st.phi) < CFG.camera.psi_max_rad - CFG.cbf.margin_rad  # every leader starts well in view
     straight = poses[: min(n, 3)]  # up to three robots: directly behind each other on the bottom straight
     assert all(p.theta == 0.0 and p.y == pytest.approx(straight[0].y) for p in straight)
+
+
+def test_plots_show_only_the_stages_a_run_reached():
+    from sim.scenario import StageSchedule
+
+    schedule = StageSchedule.from_config(FovguardConfig().scenario)  # stages of 20, 20 and 30 s
+    assert schedule.spans_until(70.0) == [(0.0, 20.0), (20.0, 40.0), (40.0, 70.0)]
+    assert schedule.spans_until(20.0) == [(0.0, 20.0)]  # a 20 s run: no empty second and third stage
+    assert schedule.spans_until(25.5) == [(0.0, 20.0), (20.0, 25.5)]
