@@ -26,6 +26,7 @@ import math
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from common.geometry import Pose, front_point, pair_state, wrap_angle
 from common.image import to_model_input
 from common.labels import BearingClasses
 from common.shards import SPLITS, write_meta, write_shard
+from sim.camera import RawImage
 from sim.world import World, min_visible_px
 from sim.worlds.scene import WorldSpec, route_frame
 
@@ -134,6 +136,20 @@ def _init_worker(env: str, cfg: FovguardConfig) -> None:
     _W["classes"] = BearingClasses.from_config(cfg.camera, cfg.estimator)
 
 
+def labelled_renders(world: World, classes: BearingClasses, cfg: FovguardConfig, rng: np.random.Generator,
+                     targets: np.ndarray) -> Iterator[tuple[PairSample, RawImage, int]]:
+    """For each target class: the sampled pair, the follower's raw render (its mask is truth)
+    and the label (sim.world.min_visible_px decides visibility)."""
+    need = min_visible_px(world.width, world.height)
+    d = cfg.controller.d_m
+    for target in targets:
+        smp = sample_pair(rng, world.spec, classes, d, int(target))
+        world.set_poses([smp.leader, smp.follower])
+        raw = world.render_raw(1)
+        visible = world.leader_pixels(1) >= need
+        yield smp, raw, classes.label(smp.phi, smp.L, visible)
+
+
 def render_chunk(world: World, classes: BearingClasses, cfg: FovguardConfig, rng: np.random.Generator,
                  targets: np.ndarray) -> dict:
     """Render and label one image per target class; returns arrays and per-reason counts."""
@@ -143,15 +159,9 @@ def render_chunk(world: World, classes: BearingClasses, cfg: FovguardConfig, rng
     labels = np.empty(n, np.uint8)
     truth = {k: np.empty(n, np.float32) for k in ("phi", "L", "alpha")}
     reasons = dict.fromkeys(REASONS, 0)
-    need = min_visible_px(world.width, world.height)
-    d = cfg.controller.d_m
-    for j, target in enumerate(targets):
-        smp = sample_pair(rng, world.spec, classes, d, int(target))
-        world.set_poses([smp.leader, smp.follower])
-        raw = world.render_raw(1)
-        visible = world.leader_pixels(1) >= need
-        labels[j] = classes.label(smp.phi, smp.L, visible)
-        if labels[j] == classes.not_in_view:
+    for j, (smp, raw, label) in enumerate(labelled_renders(world, classes, cfg, rng, targets)):
+        labels[j] = label
+        if label == classes.not_in_view:
             if abs(smp.phi) > classes.psi_max_rad:
                 reasons["out_of_angle"] += 1
             elif not classes.depth_min_m <= smp.L <= classes.depth_max_m:
@@ -168,14 +178,14 @@ def chunk_targets(start: int, n: int, n_outputs: int, rng: np.random.Generator) 
     return rng.permutation((start + np.arange(n)) % n_outputs)
 
 
-def _seed_seq(seed: int, split: str, chunk: int) -> np.random.SeedSequence:
+def chunk_seed(seed: int, split: str, chunk: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(seed, spawn_key=(SPLITS.index(split), chunk))
 
 
 def _work(task: tuple[int, int, int, int, str, str]) -> tuple[int, int, str, list[int], dict]:
     index, start, n, seed, split, out = task
     world, classes, cfg = _W["world"], _W["classes"], _W["cfg"]
-    rng = np.random.default_rng(_seed_seq(seed, split, index))
+    rng = np.random.default_rng(chunk_seed(seed, split, index))
     res = render_chunk(world, classes, cfg, rng, chunk_targets(start, n, classes.n_outputs, rng))
     name = write_shard(Path(out), index, res["images"], res["labels"], phi=res["phi"], L=res["L"], alpha=res["alpha"])
     counts = np.bincount(res["labels"], minlength=classes.n_outputs).tolist()

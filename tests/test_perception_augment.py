@@ -1,5 +1,6 @@
 """Domain randomisation: every transform changes the image, keeps shape and dtype; flips mirror labels."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -41,6 +42,23 @@ def test_transform_changes_image_keeps_shape_and_dtype(name, seed):
     assert out.shape == img.shape and out.dtype == np.uint8
     assert np.any(out != img), f"{name} left the image unchanged"
     assert np.array_equal(img, before), f"{name} modified its input in place"
+
+
+def test_hsv_jitter_is_the_per_pixel_hsv_formula():
+    """The table lookup gives what the transform states, pixel by pixel: hue + dh mod 180,
+    saturation and value scaled and clipped, from the same three draws."""
+    img = _image(3)
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        dh = int(rng.integers(1, 11)) * int(rng.choice((-1, 1)))
+        s_gain = rng.uniform(0.7, 1.3)
+        v_gain = np.exp(rng.uniform(np.log(0.25), np.log(1.4)))
+        hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV).astype(np.float64)
+        hsv[..., 0] = (hsv[..., 0] + dh) % 180
+        hsv[..., 1] = np.clip(hsv[..., 1] * s_gain, 0, 255)
+        hsv[..., 2] = np.clip(hsv[..., 2] * v_gain, 0, 255)
+        expected = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)
+        assert np.array_equal(augment.hsv_jitter(img, np.random.default_rng(seed)), expected), seed
 
 
 def test_blurs_act_along_their_axis():

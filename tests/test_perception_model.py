@@ -159,6 +159,18 @@ def test_scores_by_hand():
     assert s["mae_deg"] == pytest.approx(math.degrees(CLASSES.width_rad) / 3)
     assert s["not_in_view_precision"] == pytest.approx(1 / 2)
     assert s["not_in_view_recall"] == pytest.approx(1 / 2)
+    assert "accuracy_by_distance" not in s  # no distances given
+
+
+def test_accuracy_by_distance_by_hand():
+    nv = CLASSES.not_in_view
+    # in view: 0.6 (right), 0.9 (wrong), 1.0 (right: 1 m opens the second band), 3.0 (wrong),
+    # 8.0 = D_max (right: the last band is closed); not in view at 1.5 m: left out
+    labels = np.array([3, 3, 3, 3, 3, nv])
+    pred = np.array([3, 4, 3, nv, 3, nv])
+    L = np.array([0.6, 0.9, 1.0, 3.0, 8.0, 1.5])
+    s = scores(CLASSES, labels, pred, np.full(6, CLASSES.centre(3)), L)
+    assert s["accuracy_by_distance"] == {"0.6-1": 0.5, "1-2": 1.0, "2-4": 0.0, "6-8": 1.0}  # 4-6 m: no image
 
 
 def test_cli_train_and_eval(tmp_path, trained, capsys):
@@ -169,7 +181,7 @@ def test_cli_train_and_eval(tmp_path, trained, capsys):
     assert main(["eval", "--model", str(root / "m.pt"), "--data", str(root / "test"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert {"accuracy", "within_one", "mae_deg", "not_in_view_precision", "not_in_view_recall", "n"} <= out.keys()
-    assert out["n"] == 400
+    assert out["n"] == 400 and list(out["accuracy_by_distance"]) == ["2-4"]  # the synthetic leaders stand at 2 m
     assert main(["eval", "--model", str(tmp_path / "none.pt"), "--data", str(root / "test")]) == 2
     assert "not found" in capsys.readouterr().err
 

@@ -3,6 +3,7 @@ determinism across worker counts, compact shards that load as one copy."""
 
 from __future__ import annotations
 
+import json
 import math
 import tracemalloc
 
@@ -103,7 +104,7 @@ def test_generated_dataset_is_labelled_deterministic_and_compact(tmp_path, monke
 
     # Chunk 1 re-rendered in this process is identical to what the pool wrote.
     with World("oval", CFG, 2, CFG.camera.mlp_width_px, CFG.camera.mlp_height_px) as w:
-        rng = np.random.default_rng(ds._seed_seq(7, "train", 1))
+        rng = np.random.default_rng(ds.chunk_seed(7, "train", 1))
         res = ds.render_chunk(w, CLASSES, CFG, rng, ds.chunk_targets(22, 22, CLASSES.n_outputs, rng))
     assert np.array_equal(res["images"], data.images[22:44]) and np.array_equal(res["labels"], data.labels[22:44])
 
@@ -116,3 +117,44 @@ def test_generated_dataset_is_labelled_deterministic_and_compact(tmp_path, monke
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert peak < again.images.nbytes + 2.5 * (again.images.nbytes / 3)
+
+
+def test_silhouette_bound_re_renders_the_dataset_and_classifies_from_the_true_mask(tmp_path, monkeypatch, capsys):
+    """The centroid classifier reproduces the stored labels' renders (over chunk boundaries and
+    a cut last chunk), keeps not-in-view, mostly finds the class, and refuses a dataset whose
+    labels do not re-render (another config or version)."""
+    from agents.perception.evaluate import silhouette_bound
+    from agents.perception.mlp import BearingMLP
+    from agents.perception.model_io import save_model, settings_from_config
+    from deploy.cli import main
+    from sim.silhouette import silhouette_predictions
+
+    monkeypatch.setattr(ds, "CHUNK", 22)
+    meta = ds.generate("oval", 66, "test", 3, tmp_path, CFG, workers=1, progress=False)
+    data = shards.load(tmp_path)
+    pred = silhouette_predictions(meta, 50, CFG, data.labels, progress=False)  # chunks 22, 22 and 6 of 22
+    labels, nv = data.labels[:50], CLASSES.not_in_view
+    assert np.array_equal(pred == nv, labels == nv)
+    inside = labels != nv
+    assert np.mean(pred[inside] == labels[inside]) >= 0.7
+    assert np.all(np.abs(pred[inside].astype(int) - labels[inside].astype(int)) <= 2)
+    bound = silhouette_bound(tmp_path, CFG, limit=50, progress=False)
+    assert bound["n"] == 50 and bound["accuracy"] == pytest.approx(np.mean(pred == labels))
+    assert bound["not_in_view_recall"] == bound["not_in_view_precision"] == 1.0
+
+    model = tmp_path / "m.pt"
+    save_model(model, BearingMLP(), settings_from_config(CFG), {})
+    png = tmp_path / "by_distance.png"
+    assert main(["eval", "--model", str(model), "--data", str(tmp_path), "--limit", "22", "--bound", "--json",
+                 "--plot", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["silhouette_bound"]["accuracy"] == pytest.approx(np.mean(pred[:22] == labels[:22]))
+    assert out["n"] == out["silhouette_bound"]["n"] == 22 and png.stat().st_size > 10_000
+    assert main(["eval", "--model", str(model), "--data", str(tmp_path), "--plot", str(tmp_path / "no" / "x.png")]) == 2
+    assert "--plot: no directory" in capsys.readouterr().err
+
+    wrong = data.labels.copy()
+    j = int(np.flatnonzero(wrong == nv)[0])
+    wrong[j] = 0
+    with pytest.raises(ValueError, match=f"image {j} re-renders with label {nv}, stored 0"):
+        silhouette_predictions(meta, j + 1, CFG, wrong, progress=False)

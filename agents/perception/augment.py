@@ -26,18 +26,21 @@ def hsv_jitter(img: np.ndarray, rng: np.random.Generator, hue: int = 10, sat: fl
                val: tuple[float, float] = (0.25, 1.4)) -> np.ndarray:
     """Shift hue by up to +-hue (OpenCV units, 180 = full turn; never 0), scale saturation by a
     factor in [1 - sat, 1 + sat] and value by a log-uniform factor in `val` (down to a quarter
-    of the brightness: dim and night scenes)."""
-    hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV).astype(np.int16)
+    of the brightness: dim and night scenes). Each channel goes through a 256-entry table."""
     dh = int(rng.integers(1, hue + 1)) * int(rng.choice((-1, 1)))
-    hsv[..., 0] = (hsv[..., 0] + dh) % 180
-    hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(1.0 - sat, 1.0 + sat), 0, 255)
-    hsv[..., 2] = np.clip(hsv[..., 2] * np.exp(rng.uniform(np.log(val[0]), np.log(val[1]))), 0, 255)
-    return cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)
+    s_gain = rng.uniform(1.0 - sat, 1.0 + sat)
+    v_gain = np.exp(rng.uniform(np.log(val[0]), np.log(val[1])))
+    levels = np.arange(256)
+    lut = np.stack([(levels + dh) % 180,  # OpenCV's 8-bit hue lies in 0..179
+                    np.clip(levels * s_gain, 0, 255),
+                    np.clip(levels * v_gain, 0, 255)], axis=1).astype(np.uint8)[:, None, :]
+    hsv = cv2.LUT(cv2.cvtColor(img, cv2.COLOR_RGB2HSV), lut)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
 
 
 def hflip(img: np.ndarray) -> np.ndarray:
     """Mirror left-right (the label must be mirrored with it: BearingClasses.mirror)."""
-    return np.ascontiguousarray(img[:, ::-1])
+    return cv2.flip(img, 1)
 
 
 def gaussian_blur(img: np.ndarray, rng: np.random.Generator, max_sigma: float = 1.5) -> np.ndarray:

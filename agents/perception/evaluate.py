@@ -8,6 +8,7 @@ mae_deg       mean |class centre of the prediction - true phi| [deg] over images
 not_in_view_precision / not_in_view_recall   of the not-in-view class
 mae_floor_deg what a perfect classifier would score (|true class centre - phi|): the
               quantisation floor of a 21-interval classifier
+accuracy_by_distance  exact-class accuracy of the in-view images by distance band, "lo-hi" [m]
 """
 
 from __future__ import annotations
@@ -19,15 +20,35 @@ import numpy as np
 
 from agents.perception.bearing import BearingEstimator, Precision, class_phi
 from agents.perception.datasets import dataset_settings
-from agents.perception.model_io import load_model
+from agents.perception.model_io import check_settings, load_model, settings_from_config
 from agents.perception.train import classes_for
 from common import shards
-from common.config import PerceptionConfig
+from common.config import FovguardConfig, PerceptionConfig
 from common.labels import BearingClasses
 
 
-def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: np.ndarray) -> dict:
-    """Metrics of predicted vs true labels; phi is the true bearing [rad] of each image."""
+DISTANCE_EDGES_M = (1.0, 2.0, 4.0, 6.0)  # inner edges of the bands; D_min and D_max close them
+
+
+def accuracy_by_distance(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, L: np.ndarray) -> dict:
+    """{"lo-hi": exact-class accuracy} over in-view images with L [m] in [lo, hi) (the last band
+    closed); a band without images is left out."""
+    labels, pred, L = np.asarray(labels, np.int64), np.asarray(pred, np.int64), np.asarray(L, np.float64)
+    edges = [classes.depth_min_m, *(e for e in DISTANCE_EDGES_M if classes.depth_min_m < e < classes.depth_max_m),
+             classes.depth_max_m]
+    inside = labels != classes.not_in_view
+    out = {}
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        band = inside & (L >= lo) & ((L <= hi) if i == len(edges) - 2 else (L < hi))
+        if band.any():
+            out[f"{lo:g}-{hi:g}"] = float(np.mean(labels[band] == pred[band]))
+    return out
+
+
+def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: np.ndarray,
+           L: np.ndarray | None = None) -> dict:
+    """Metrics of predicted vs true labels; phi is the true bearing [rad] of each image and L
+    its distance [m] (for accuracy_by_distance, left out without it)."""
     nv = classes.not_in_view
     labels, pred = np.asarray(labels, np.int64), np.asarray(pred, np.int64)
     true_in, pred_in = labels != nv, pred != nv
@@ -50,6 +71,7 @@ def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: n
         "not_in_view_recall": ratio(tp, int((~true_in).sum())),
         "not_in_view_n": int((~true_in).sum()),
         "mae_floor_deg": float(np.degrees(floor.mean())) if len(floor) else math.nan,
+        **({"accuracy_by_distance": accuracy_by_distance(classes, labels, pred, L)} if L is not None else {}),
     }
 
 
@@ -67,4 +89,51 @@ def evaluate(model_path: str | Path, data_dir: str | Path, precision: Precision 
     bad = int(np.sum(~np.isfinite(data.phi) & (data.labels != classes.not_in_view)))
     if bad:
         raise ValueError(f"dataset {data_dir}: {bad} in-view images have no ground-truth phi")
-    return {**scores(classes, data.labels, pred, data.phi), "env": meta.get("env"), "precision": precision}
+    return {**scores(classes, data.labels, pred, data.phi, data.L), "env": meta.get("env"), "precision": precision}
+
+
+def silhouette_bound(data_dir: str | Path, cfg: FovguardConfig, limit: int | None = None, progress: bool = True) -> dict:
+    """The same scores for sim.silhouette's centroid classifier on a dataset made with cfg:
+    what a perfect segmentation of the leader gives, a ceiling for an image-only classifier."""
+    from sim.silhouette import silhouette_predictions  # pybullet: only for this analysis
+
+    meta = shards.read_meta(data_dir)
+    settings = dataset_settings(meta)
+    check_settings(settings, settings_from_config(cfg), f"dataset {data_dir}")
+    data = shards.load(data_dir, limit=limit)
+    pred = silhouette_predictions(meta, len(data), cfg, data.labels, progress)
+    return {**scores(classes_for(settings), data.labels, pred, data.phi, data.L), "env": meta.get("env"),
+            "classifier": "silhouette centroid"}
+
+
+def plot_by_distance(result: dict, out: Path, title: str) -> None:
+    """Bar chart of the in-view exact-class accuracy by distance band: the model and, when the
+    result holds one, its silhouette bound."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = [(f"model ({100 * result['accuracy']:.1f} % overall)", result["accuracy_by_distance"], "tab:blue")]
+    if "silhouette_bound" in result:
+        b = result["silhouette_bound"]
+        series.append((f"true-mask centroid ({100 * b['accuracy']:.1f} %, not-in-view given)",
+                       b["accuracy_by_distance"], "tab:grey"))
+    bands = list(result["accuracy_by_distance"])
+    x = np.arange(len(bands))
+    width = 0.8 / len(series)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for k, (label, acc, colour) in enumerate(series):
+        ax.bar(x + (k - (len(series) - 1) / 2) * width, [100 * acc.get(b, np.nan) for b in bands], width,
+               label=label, color=colour)
+    ax.set_xticks(x, [f"{b} m" for b in bands])
+    ax.set_ylim(0, 118)
+    ax.set_yticks(range(0, 101, 20))
+    ax.set_ylabel("in-view exact-class accuracy [%]")
+    ax.set_xlabel("distance L")
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(loc="upper center", ncol=len(series), fontsize="small", frameon=False)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)

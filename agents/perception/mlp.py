@@ -28,13 +28,14 @@ class BearingMLP(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, 3, S, S) float32 in [0, 1] -> (B, n_outputs) logits (inputs centred to [-2, 2])."""
-        return self.net((x - 0.5) * 4.0)
+        """x: (B, 3, S, S) float32 in [0, 1] -> (B, n_outputs) logits (inputs centred to [-2, 2],
+        4 x - 2: one new tensor; on a contiguous x the flatten is a view)."""
+        return self.net(x.mul(4.0).sub_(2.0))
 
 
 def to_tensor(images: np.ndarray) -> torch.Tensor:
-    """(B, S, S, 3) or (S, S, 3) uint8 RGB -> (B, 3, S, S) float32 in [0, 1]."""
+    """(B, S, S, 3) or (S, S, 3) uint8 RGB -> contiguous (B, 3, S, S) float32 in [0, 1]."""
     if images.ndim == 3:
         images = images[None]
     t = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
-    return t.to(torch.float32).div_(255.0)
+    return t.to(torch.float32, memory_format=torch.contiguous_format).div_(255.0)

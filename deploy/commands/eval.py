@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import get_args
 
-from common.config import MlpPrecision
+from common.config import MlpPrecision, load_config
 from deploy.cli import UsageError
 
 NAME = "eval"
@@ -20,23 +21,48 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", choices=get_args(MlpPrecision), default=None,
                    help="inference precision to score (default: perception.mlp_precision, what the robot runs)")
     p.add_argument("--limit", type=int, default=None, help="score at most this many images")
+    p.add_argument("--bound", action="store_true",
+                   help="also score the classifier that takes the bearing of the centroid of the leader's true "
+                        "mask (the images re-rendered from the dataset's seeds): a ceiling for image-only "
+                        "classifiers; JSON key silhouette_bound")
+    p.add_argument("--config", help="TOML config the dataset was made with, for --bound (defaults when omitted)")
+    p.add_argument("--plot", default=None, metavar="PNG", help="draw the in-view accuracy by distance (and the bound)")
+
+
+def _print(title: str, r: dict) -> None:
+    print(title)
+    print(f"  exact-class accuracy  {100 * r['accuracy']:.2f} %")
+    print(f"  within one class      {100 * r['within_one']:.2f} %")
+    print(f"  bearing MAE           {r['mae_deg']:.3f} deg over {r['mae_n']} in-view images"
+          f" (perfect classifier: {r['mae_floor_deg']:.3f} deg)")
+    print(f"  not-in-view precision {100 * r['not_in_view_precision']:.2f} %, "
+          f"recall {100 * r['not_in_view_recall']:.2f} % ({r['not_in_view_n']} images)")
+    bands = ", ".join(f"{band} m {100 * acc:.1f} %" for band, acc in r["accuracy_by_distance"].items())
+    print(f"  in view, by distance  {bands}")
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.perception.evaluate import evaluate
+    from agents.perception.evaluate import evaluate, silhouette_bound
 
+    if args.limit is not None and args.limit < 1:
+        raise UsageError("--limit must be at least 1")
+    if args.plot is not None and not Path(args.plot).parent.is_dir():
+        raise UsageError(f"--plot: no directory {Path(args.plot).parent}")
     try:
         result = evaluate(args.model, args.data, precision=args.precision, limit=args.limit)
+        if args.bound:
+            result["silhouette_bound"] = silhouette_bound(args.data, load_config(args.config), limit=args.limit,
+                                                          progress=not args.json)
     except (FileNotFoundError, ValueError) as err:
         raise UsageError(str(err)) from None
+    if args.plot is not None:
+        from agents.perception.evaluate import plot_by_distance
+
+        plot_by_distance(result, Path(args.plot), title=f"{Path(args.model).name} on {Path(args.data).name}")
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"{result['env']} test set, n = {result['n']} ({result['precision']} model)")
-    print(f"  exact-class accuracy  {100 * result['accuracy']:.2f} %")
-    print(f"  within one class      {100 * result['within_one']:.2f} %")
-    print(f"  bearing MAE           {result['mae_deg']:.3f} deg over {result['mae_n']} in-view images"
-          f" (perfect classifier: {result['mae_floor_deg']:.3f} deg)")
-    print(f"  not-in-view precision {100 * result['not_in_view_precision']:.2f} %, "
-          f"recall {100 * result['not_in_view_recall']:.2f} % ({result['not_in_view_n']} images)")
+    _print(f"{result['env']} test set, n = {result['n']} ({result['precision']} model)", result)
+    if args.bound:
+        _print("the true mask's centroid (ceiling of an image-only classifier)", result["silhouette_bound"])
     return 0
