@@ -158,3 +158,5 @@ def test_silhouette_bound_re_renders_the_dataset_and_classifies_from_the_true_ma
     wrong[j] = 0
     with pytest.raises(ValueError, match=f"image {j} re-renders with label {nv}, stored 0"):
         silhouette_predictions(meta, j + 1, CFG, wrong, progress=False)
+    with pytest.raises(ValueError, match="lacks its env, split, seed or n"):
+        silhouette_predictions({k: v for k, v in meta.items() if k != "seed"}, 5, CFG, data.labels, progress=False)
