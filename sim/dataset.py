@@ -129,9 +129,13 @@ def sample_pair(rng: np.random.Generator, spec: WorldSpec, classes: BearingClass
 _W: dict = {}
 
 
+def dataset_world(env: str, cfg: FovguardConfig) -> World:
+    """The world datasets are rendered in: leader and follower, at the MLP's render resolution."""
+    return World(env, cfg, 2, cfg.camera.mlp_width_px, cfg.camera.mlp_height_px)
+
+
 def _init_worker(env: str, cfg: FovguardConfig) -> None:
-    cam = cfg.camera
-    _W["world"] = World(env, cfg, 2, cam.mlp_width_px, cam.mlp_height_px)
+    _W["world"] = dataset_world(env, cfg)
     _W["cfg"] = cfg
     _W["classes"] = BearingClasses.from_config(cfg.camera, cfg.estimator)
 
@@ -182,11 +186,18 @@ def chunk_seed(seed: int, split: str, chunk: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(seed, spawn_key=(SPLITS.index(split), chunk))
 
 
+def chunk_plan(seed: int, split: str, chunk: int, start: int, n: int,
+               n_outputs: int) -> tuple[np.random.Generator, np.ndarray]:
+    """The generator chunk `chunk` (images start..start+n-1) renders from, and its targets."""
+    rng = np.random.default_rng(chunk_seed(seed, split, chunk))
+    return rng, chunk_targets(start, n, n_outputs, rng)
+
+
 def _work(task: tuple[int, int, int, int, str, str]) -> tuple[int, int, str, list[int], dict]:
     index, start, n, seed, split, out = task
     world, classes, cfg = _W["world"], _W["classes"], _W["cfg"]
-    rng = np.random.default_rng(chunk_seed(seed, split, index))
-    res = render_chunk(world, classes, cfg, rng, chunk_targets(start, n, classes.n_outputs, rng))
+    rng, targets = chunk_plan(seed, split, index, start, n, classes.n_outputs)
+    res = render_chunk(world, classes, cfg, rng, targets)
     name = write_shard(Path(out), index, res["images"], res["labels"], phi=res["phi"], L=res["L"], alpha=res["alpha"])
     counts = np.bincount(res["labels"], minlength=classes.n_outputs).tolist()
     return index, n, name, counts, res["reasons"]

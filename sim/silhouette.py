@@ -39,14 +39,13 @@ def silhouette_predictions(meta: dict, n: int, cfg: FovguardConfig,
         env, split, seed, total = str(meta["env"]), str(meta["split"]), int(meta["seed"]), int(meta["n"])
     except (KeyError, TypeError, ValueError):
         raise ValueError("dataset meta.json lacks its env, split, seed or n: not made by `fovguard dataset`") from None
-    cam = cfg.camera
-    classes = BearingClasses.from_config(cam, cfg.estimator)
+    classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
     pred = np.empty(n, np.int64)
-    with World(env, cfg, 2, cam.mlp_width_px, cam.mlp_height_px) as world, \
+    with dataset.dataset_world(env, cfg) as world, \
             tqdm(total=n, unit="img", desc="silhouette bound", disable=not progress) as bar:
         for chunk, start in enumerate(range(0, n, dataset.CHUNK)):
-            rng = np.random.default_rng(dataset.chunk_seed(seed, split, chunk))
-            targets = dataset.chunk_targets(start, min(dataset.CHUNK, total - start), classes.n_outputs, rng)
+            rng, targets = dataset.chunk_plan(seed, split, chunk, start, min(dataset.CHUNK, total - start),
+                                              classes.n_outputs)
             renders = dataset.labelled_renders(world, classes, cfg, rng, targets[: n - start])
             for j, (_, raw, label) in enumerate(renders, start):
                 if label != labels[j]:

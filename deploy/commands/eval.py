@@ -42,7 +42,7 @@ def _print(title: str, r: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.perception.evaluate import evaluate, silhouette_bound
+    from agents.perception.evaluate import evaluate, plot_by_distance, silhouette_bound
 
     if args.limit is not None and args.limit < 1:
         raise UsageError("--limit must be at least 1")
@@ -56,8 +56,6 @@ def run(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as err:
         raise UsageError(str(err)) from None
     if args.plot is not None:
-        from agents.perception.evaluate import plot_by_distance
-
         plot_by_distance(result, Path(args.plot), title=f"{Path(args.model).name} on {Path(args.data).name}")
     if args.json:
         print(json.dumps(result))
