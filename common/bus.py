@@ -6,6 +6,15 @@ free loopback port that gossip advertises, so robots exchange state directly). C
 sends everything through a Zenoh router named by `connect`. Multicast scouting stays off
 unless configured, so concurrent runs on one host only meet through explicit endpoints.
 
+Quality of service (`STREAM_QOS`): every stream drops rather than blocks under congestion, so a
+slow or cut link never stalls its publisher (with `CongestionControl.BLOCK` one robot's cut froze
+the simulator's loop until Zenoh closed the link 5 s later). The newest sample is what matters on
+every key: a frame, an odometry reading, a command or a state replaced by a newer one is worth
+nothing. Express (no batching) on the real-time keys; priorities keep commands and states ahead
+of frames on a shared link. The lease is `BusConfig.lease_ms` (1 s, keep-alive every quarter),
+so a lost peer is noticed within about a second, and connectors retry every second at most, so
+a process is back on the bus within about a second of its link's return.
+
 A subscription names its message class: payloads that fail to decode or validate are dropped
 and counted in `Bus.rejected` (per key expression), never raised; an exception in a handler
 is caught, counted in `Bus.handler_errors` and reported once on stderr.
@@ -14,6 +23,7 @@ is caught, counted in `Bus.handler_errors` and reported once on stderr.
 from __future__ import annotations
 
 import json
+import re
 import sys
 import threading
 import time
@@ -26,6 +36,19 @@ from common.config import BusConfig, ConfigError
 from common.messages import DecodeError, Message
 
 PREFIX = "fovguard"
+
+# Topic (the key's last segment) -> (priority, express). Every publisher drops under congestion.
+STREAM_QOS: dict[str, tuple[zenoh.Priority, bool]] = {
+    "cmd_vel": (zenoh.Priority.REAL_TIME, True),
+    "state": (zenoh.Priority.REAL_TIME, True),
+    "odom": (zenoh.Priority.REAL_TIME, True),
+    "clock": (zenoh.Priority.INTERACTIVE_HIGH, True),
+    "camera": (zenoh.Priority.INTERACTIVE_LOW, True),
+    "truth": (zenoh.Priority.DATA, False),
+    "diag": (zenoh.Priority.DATA, False),
+}
+DEFAULT_QOS = (zenoh.Priority.DATA_LOW, False)  # stats and anything else
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):[0-9]{1,5}([?#].*)?$")
 
 
 class Keys:
@@ -93,6 +116,11 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"]) -> zenoh.Config
     else:
         connect = connect or ([cfg.hub] if not listen else [])
         listen = listen or ["tcp/127.0.0.1:0"]
+    for e in (*listen, *connect):
+        m = _ENDPOINT.match(e)
+        if m is None or int(e.rsplit(":", 1)[1].split("?")[0].split("#")[0]) > 65535:
+            raise ConfigError(f"bus: bad endpoint {e!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/10.0.0.1:7447")
+    lease = cfg.lease_ms
     z = zenoh.Config()
     try:
         z.insert_json5("mode", json.dumps(cfg.mode))
@@ -100,6 +128,11 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"]) -> zenoh.Config
         z.insert_json5("listen/endpoints", json.dumps(listen))
         z.insert_json5("connect/endpoints", json.dumps(connect))
         z.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
+        z.insert_json5("transport/link/tx/lease", json.dumps(lease))
+        z.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
+        # A dropped sample waits at most 1 ms (a fragmented frame 5 ms) for room in a full queue.
+        z.insert_json5("transport/link/tx/queue/congestion_control/drop",
+                       json.dumps({"wait_before_drop": 1000, "max_wait_before_drop_fragments": 5000}))
     except zenoh.ZError as err:
         raise ConfigError(f"bus: bad endpoint in listen={listen} connect={connect}: {err}") from None
     return z
@@ -147,9 +180,9 @@ class Bus:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self._publishers.get(key)
         if pub is None:
-            # Block rather than drop under congestion: the only losses on a link are the
-            # configured impairment's, and a lockstep tick never loses its frame.
-            pub = self.session.declare_publisher(key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            priority, express = STREAM_QOS.get(key.rsplit("/", 1)[-1], DEFAULT_QOS)
+            pub = self.session.declare_publisher(key, express=express, priority=priority,
+                                                 congestion_control=zenoh.CongestionControl.DROP)
             self._publishers[key] = pub
         return pub
 

@@ -235,6 +235,7 @@ class BusConfig(_Model):
     connect: tuple[str, ...] = Field((), description="explicit endpoints to connect to (router or peers)")
     multicast_scouting: bool = False
     run: str = Field("default", pattern=r"^[A-Za-z0-9_\-]{1,64}$", description="key prefix fovguard/<run>/...")
+    lease_ms: int = Field(1000, ge=200, le=60000, description="Zenoh lease: a silent peer is dropped after it")
 
 
 class RuntimeConfig(_Model):
