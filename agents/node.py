@@ -12,6 +12,15 @@ core propagates theta_{i-1} over the state's age and stops the robot once it is 
 
 Only the newest frame is processed; one that is replaced before it was processed is counted as
 skipped. Ground truth is read only by the explicit oracle estimator (--estimator oracle).
+
+What is admitted (agents/admission.py), each rejection counted by reason (`rejected_<reason>`):
+clocks of the simulator heard first only, frames, odometry and states not implausibly ahead of
+its clock, frames newer than the last one taken, the leader's newest incarnation and within it a
+newer seq. The run ends when the simulator's clock says 'done' for the last tick heard and then
+either the simulator's liveliness token goes (its session closed) or no tick follows within
+runtime.lockstep_timeout_s + 1 s (a 'done' contradicted by a later tick is rejected); a robot that hears nothing from
+its simulator, or from its leader while the simulator runs, for runtime.peer_lost_s ends with
+`outcome` set to the one-line reason (the process then exits 1).
 """
 
 from __future__ import annotations
@@ -19,23 +28,24 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 
 import numpy as np
 
+from agents.admission import LeaderGate, SimClock
 from agents.core import FollowerCore, LeaderCore, LeaderState, Odometry, StepOutput
 from agents.perception.estimate import TIMED_PARTS
 from common.bus import Bus
 from common.config import FovguardConfig
 from common.geometry import PairState, Pose, pair_state
 from common.link import LinkImpairment
-from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
+from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth, new_incarnation
 from deploy.recording import Recorder
 from sim.scenario import OvalRoute
 from sim.unicycle import clip_command
 
 STATS_PERIOD_S = 0.5
-SIM_LOST_S = 10.0  # no clock from the simulator for this long after it was seen: the run is over
+WAKE_S = 0.1  # the loop looks at its clocks at least this often [s]
 NAN4 = (math.nan,) * 4
 
 
@@ -75,10 +85,20 @@ class AgentNode:
         self._odom_new = False
         self._frame: tuple[Camera, float] | None = None  # newest unprocessed frame, wall time received
         self._truth: OrderedDict[float, Truth] = OrderedDict()
-        self._done = False
-        self._sim_seen: float | None = None  # monotonic time of the last clock message
+        self.inc = new_incarnation()
+        self._started = time.monotonic()
+        self.clock = SimClock(cfg.runtime.stamp_lead_s, 100.0 if self.lockstep else 1.5, self._started)
+        self._running_stamp = -math.inf  # newest 'running' tick heard [s]
+        self._done_at: tuple[float, float] | None = None  # (wall time, stamp) of an uncontradicted 'done'
+        self._frame_stamp = -math.inf  # newest frame taken [s]
+        self._input_at: float | None = None  # wall time of the last frame (follower) or odometry (leader)
+        self._state_at: float | None = None  # wall time of the last leader state, from the first tick on
+        self.outcome: str | None = None  # why the robot gave up (None: the run ended, or a signal)
+        self.rejected: Counter[str] = Counter()
+        self._sim_gone = False  # the simulator's liveliness token was withdrawn
+        bus.watch_alive("sim", self._on_sim_alive)
         self.count = {"frames": 0, "processed": 0, "skipped": 0, "odom": 0, "steps": 0, "late_truth": 0,
-                      "foreign": 0, "stale_states": 0}
+                      "foreign": 0, "max_input_gap_ms": 0.0}
         self._compute_ms: list[float] = []  # frame received -> command published [ms]
         # of which the estimator's estimate() call and its parts [ms] (PerceptionEstimate.timings_ms)
         self._estimate_ms: dict[str, list[float]] = {part: [] for part in TIMED_PARTS}
@@ -88,10 +108,12 @@ class AgentNode:
         bus.subscribe(self.keys.clock(), Clock, self._on_clock)
         if leader is None:
             self.core = LeaderCore(cfg, route)
+            self.gate = None
         else:
             self.estimator = make_estimator(estimator, cfg, model_path, seed=cfg.sim.seed + robot)
             self.core = FollowerCore(cfg, controller, self.estimator)
             self.link = LinkImpairment.from_config(cfg.link, seed=cfg.link.seed + robot)
+            self.gate = LeaderGate(silence_s=cfg.link.stale_after_s)
             self._link_lock = threading.Lock()
             bus.subscribe(self.keys.camera(robot), Camera, self._on_camera)
             bus.subscribe(self.keys.state(leader), State, self._on_state)
@@ -99,12 +121,31 @@ class AgentNode:
                 bus.subscribe(self.keys.truth(), Truth, self._on_truth)
 
     # -- bus callbacks (Zenoh threads) --
+    def _admit(self, stamp: float, kind: str) -> bool:
+        """False (counted as future_<kind>) for a stamp implausibly ahead of the simulator's clock; holds _cv."""
+        if self.clock.plausible(stamp, time.monotonic()):
+            return True
+        self.rejected[f"future_{kind}"] += 1
+        return False
+
+    def _input_arrived(self) -> None:
+        """Note the wall time of a frame (follower) or odometry (leader) and the longest gap; holds _cv."""
+        now = time.monotonic()
+        if self._input_at is not None:
+            self.count["max_input_gap_ms"] = max(self.count["max_input_gap_ms"], 1e3 * (now - self._input_at))
+        self._input_at = now
+
     def _on_odom(self, m: Odom) -> None:
         if m.robot != self.i:
             self.count["foreign"] += 1
             return
         with self._cv:
+            if not self._admit(m.stamp, "odom"):
+                return
             if self._odom is None or m.stamp >= self._odom.stamp:
+                if self.leader is None:
+                    self.count["skipped"] += self._odom_new
+                    self._input_arrived()
                 self._odom, self._odom_new = m, True
                 self.count["odom"] += 1
                 self._cv.notify_all()
@@ -115,7 +156,14 @@ class AgentNode:
             return
         now = time.perf_counter()
         with self._cv:
+            if not self._admit(m.stamp, "frame"):
+                return
+            if m.stamp <= self._frame_stamp:
+                self.rejected["old_frame"] += 1
+                return
+            self._frame_stamp = m.stamp
             self.count["frames"] += 1
+            self._input_arrived()
             if self._frame is not None:
                 self.count["skipped"] += 1
             self._frame = (m, now)
@@ -125,6 +173,10 @@ class AgentNode:
         if m.robot != self.leader:
             self.count["foreign"] += 1
             return
+        with self._cv:
+            if not self._admit(m.stamp, "state"):
+                return
+            self._state_at = time.monotonic()
         with self._link_lock:
             self.link.send(m, m.stamp)  # enters the link when it was valid: the run's clock
 
@@ -136,23 +188,45 @@ class AgentNode:
             self._cv.notify_all()
 
     def _on_clock(self, m: Clock) -> None:
+        now = time.monotonic()
         with self._cv:
-            self._sim_seen = time.monotonic()
-            if m.state == "done":
-                self._done = True
-                self._cv.notify_all()
+            reason = self.clock.offer(m.inc, m.stamp, now)
+            if reason is not None:
+                self.rejected[reason] += 1
+                return
+            if m.state == "running":
+                if self._running_stamp == -math.inf and self._state_at is None:
+                    self._state_at = now  # the leader's silence counts from the first tick
+                self._running_stamp = max(self._running_stamp, m.stamp)
+                if self._done_at is not None and m.stamp > self._done_at[1]:
+                    self._done_at = None
+                    self.rejected["contradicted_done"] += 1
+            elif m.state == "done" and self._done_at is None:
+                if abs(m.stamp - self._running_stamp) < 1e-6:  # the simulator's 'done' names its last tick
+                    self._done_at = (now, m.stamp)
+                else:
+                    self.rejected["contradicted_done"] += 1
+            self._cv.notify_all()
+
+    def _on_sim_alive(self, alive: bool) -> None:
+        with self._cv:
+            self._sim_gone = not alive
+            self._cv.notify_all()
 
     # -- publishing --
     def _publish(self, stamp: float, u: np.ndarray, theta: float) -> None:
         v, w = float(u[0]), float(u[1])
         self.seq += 1
-        self.bus.publish(self.keys.state(self.i), State(self.i, self.seq, stamp, v, w, theta))
+        self.bus.publish(self.keys.state(self.i), State(self.i, self.seq, stamp, v, w, theta, self.inc))
         self.bus.publish(self.keys.cmd_vel(self.i), CmdVel(self.i, self.seq, stamp, v, w))
 
     def stats(self) -> dict:
         c = dict(self.count)
         c["rejected_payloads"] = self.bus.rejected_total()
         c["handler_errors"] = self.bus.handler_errors
+        with self._cv:
+            rejected = self.rejected + (self.gate.rejected if self.gate is not None else Counter())
+        c.update({f"rejected_{k}": v for k, v in sorted(rejected.items())})
         if self.leader is not None:
             with self._link_lock:
                 link = self.link.counters()
@@ -182,17 +256,17 @@ class AgentNode:
         with self._link_lock:
             due = self.link.deliver(t - 0.5 * self.cfg.sim.dt_s if self.lockstep else t)
         for m in due:
-            if self.latest_leader is None or m.seq > self.latest_leader.seq:
+            with self._cv:
+                used = self.gate.offer(m.inc, m.seq, t)
+            if used:
                 self.latest_leader = LeaderState(m.v, m.omega, m.theta, m.stamp, m.seq)
-            else:
-                self.count["stale_states"] += 1
         return self.latest_leader
 
     def _oracle_truth(self, t: float) -> bool:
         """Give the oracle the truth of the frame's tick (waits briefly for it); False if none came."""
         deadline = time.monotonic() + 0.2
         with self._cv:
-            while t not in self._truth and not self._done and time.monotonic() < deadline:
+            while t not in self._truth and self._done_at is None and time.monotonic() < deadline:
                 self._cv.wait(0.01)
             truth = self._truth.get(t)
         if truth is None or len(truth.poses) <= self.i:
@@ -269,17 +343,30 @@ class AgentNode:
         self.rec.scalars(vals)
 
     # -- loop --
+    def _ended(self) -> bool:
+        """Whether the run is over for this robot: an uncontradicted 'done', or a peer lost for good
+        (then `outcome` says which); holds _cv."""
+        now, lost_s = time.monotonic(), self.cfg.runtime.peer_lost_s
+        if self._done_at is not None:
+            return self._sim_gone or now - self._done_at[0] > self.cfg.runtime.lockstep_timeout_s + 1.0
+        heard = self.clock.heard_at
+        if heard is None and now - self._started > self.cfg.runtime.start_timeout_s + lost_s:
+            self.outcome = f"never heard the simulator of run {self.cfg.bus.run!r} ({now - self._started:.0f} s)"
+        elif heard is not None and now - heard > lost_s:
+            self.outcome = f"lost the simulator: no clock for {now - heard:.0f} s"
+        elif self.leader is not None and self._state_at is not None and now - self._state_at > lost_s:
+            self.outcome = f"lost its leader robot {self.leader}: no state for {now - self._state_at:.0f} s"
+        return self.outcome is not None
+
     def run(self, stop: threading.Event) -> dict:
-        """Process inputs until the sim's clock says 'done' (or stop is set); returns the counters."""
+        """Process inputs until the run ends (see the module docstring) or stop is set; returns the counters."""
         last_stats = 0.0
         stamp = math.nan
         while not stop.is_set():
             with self._cv:
-                while not (self._done or stop.is_set() or self._frame is not None or (self.leader is None and self._odom_new)):
-                    if not self._cv.wait(STATS_PERIOD_S):
-                        break
-                lost = self._sim_seen is not None and time.monotonic() - self._sim_seen > SIM_LOST_S
-                if self._done or lost:
+                if not (self._frame is not None or (self.leader is None and self._odom_new)):
+                    self._cv.wait(WAKE_S)
+                if self._ended():
                     break
                 frame, self._frame = self._frame, None
                 odom, new_odom = self._odom, self._odom_new

@@ -220,6 +220,16 @@ class Bus:
             self.session.declare_subscriber(key, lambda s: handler(s.payload.to_bytes(), str(s.key_expr)))
         )
 
+    def watch_alive(self, name: str, handler: Callable[[bool], None]) -> None:
+        """handler(True) when process `name`'s liveliness token appears (or is there already),
+        handler(False) when it goes (the process closed its session, or its lease expired)."""
+
+        def on_token(sample: zenoh.Sample) -> None:
+            handler(sample.kind == zenoh.SampleKind.PUT)
+
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(self.keys.alive(name), on_token, history=True))
+
     def alive(self) -> set[str]:
         """Names of the processes of this run whose liveliness tokens are visible now."""
         names = set()

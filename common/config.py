@@ -248,6 +248,15 @@ class RuntimeConfig(_Model):
     cmd_timeout_s: float = Field(0.3, gt=0.0, le=10.0, description="a robot whose last command is older stops")
     lockstep_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="longest wait for one tick's commands")
     start_timeout_s: float = Field(60.0, gt=0.0, le=600.0, description="longest wait for every robot process")
+    peer_lost_s: float = Field(
+        30.0, gt=0.0, le=3600.0,
+        description="a robot that hears nothing from its simulator (or its leader) this long exits non-zero; "
+        "shorter silences (a network cut) are ridden out",
+    )
+    stamp_lead_s: float = Field(
+        1.0, gt=0.0, le=60.0, description="a stamp further ahead of the simulator's clock than this (plus the "
+        "wall time since) is implausible: dropped and counted",
+    )
     camera_robots: Literal["followers", "all"] = Field(
         "followers", description="whose cameras are rendered: robot 0 has no leader to look at"
     )
@@ -307,6 +316,12 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
             data = tomllib.loads(p.read_text())
         except FileNotFoundError:
             raise ConfigError(f"config file not found: {p}") from None
+        except IsADirectoryError:
+            raise ConfigError(f"config file {p} is a directory") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"config file {p} is not valid TOML: not UTF-8 text") from None
+        except OSError as err:
+            raise ConfigError(f"config file {p} cannot be read: {err.strerror or err}") from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
     for dotted, value in (overrides or {}).items():

@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar, TypeVar
 
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: State and Clock carry their sender's incarnation
 MAX_PIXELS = 1920 * 1080
 _HEAD = struct.Struct("<I")  # byte length of the msgpack header that follows
 
@@ -75,15 +76,18 @@ def _nan_ok(x: Any) -> float:
     return _num(x, finite=False)
 
 
+MAX_ROBOTS = 64  # robots a Truth message carries the poses of: the largest chain a run can have
+
+
 def _poses(x: Any) -> tuple:
-    if not isinstance(x, (list, tuple)) or not 1 <= len(x) <= 64:
-        raise DecodeError("expected 1..64 poses")
+    if not isinstance(x, (list, tuple)) or not 1 <= len(x) <= MAX_ROBOTS:
+        raise DecodeError(f"expected 1..{MAX_ROBOTS} poses")
     return tuple(_vec(3, _num)(p) for p in x)
 
 
 def _flags(x: Any) -> tuple:
-    if not isinstance(x, (list, tuple)) or len(x) > 64:
-        raise DecodeError("expected up to 64 booleans")
+    if not isinstance(x, (list, tuple)) or len(x) > MAX_ROBOTS:
+        raise DecodeError(f"expected up to {MAX_ROBOTS} booleans")
     return tuple(_flag(v) for v in x)
 
 
@@ -349,18 +353,29 @@ class CmdVel(Message):
     omega: float
 
 
+def new_incarnation() -> int:
+    """A process's incarnation: its start time [ns since the epoch]. A restarted process has a
+    larger one, so its receivers tell its messages from the leftovers of the one before."""
+    return time.time_ns()
+
+
 @dataclass(frozen=True)
 class State(Message):
-    """What a robot tells its follower: its command, IMU heading and when they were valid."""
+    """What a robot tells its follower: its command, IMU heading and when they were valid.
+
+    seq counts up within one incarnation `inc` of the sending process (new_incarnation)."""
 
     KIND: ClassVar[str] = "state"
-    SCHEMA: ClassVar[dict] = {"robot": _count, "seq": _count, "stamp": _num, "v": _num, "omega": _num, "theta": _num}
+    SCHEMA: ClassVar[dict] = {
+        "robot": _count, "seq": _count, "stamp": _num, "v": _num, "omega": _num, "theta": _num, "inc": _count,
+    }
     robot: int
     seq: int
     stamp: float
     v: float
     omega: float
     theta: float
+    inc: int
 
 
 @dataclass(frozen=True)
@@ -385,17 +400,20 @@ class Truth(Message):
 
 @dataclass(frozen=True)
 class Clock(Message):
-    """The simulator's clock: waiting for robots, running, or done (robots then exit)."""
+    """The simulator's clock: waiting for robots, running, or done (robots then exit).
+
+    inc is the simulator's incarnation (new_incarnation): robots keep to the one they first heard."""
 
     KIND: ClassVar[str] = "clock"
     SCHEMA: ClassVar[dict] = {
         "seq": _count, "stamp": _num, "state": _one_of("waiting", "running", "done"),
-        "clock": _one_of("realtime", "lockstep"),
+        "clock": _one_of("realtime", "lockstep"), "inc": _count,
     }
     seq: int
     stamp: float
     state: str
     clock: str
+    inc: int
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from common.config import ConfigError, FovguardConfig, load_config
 from common.geometry import Pose, pair_state
 from common.messages import Diag, Stats, Truth
 from deploy.cpu_latency import realtime_cpu_latency
+from deploy.errors import UsageError
 
 PAIR_KEYS = ("sent", "dropped", "delivered")
 
@@ -142,7 +144,10 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
     route = OvalRoute(cfg.scenario.route_straight_m, cfg.scenario.route_radius_m)
     with (realtime_cpu_latency(cfg.runtime, f"fovguard agent {robot}"),
           Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s) as bus):
-        node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun))
+        try:
+            node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun))
+        except (ValueError, OSError) as err:  # a model file that is missing, unreadable or not a model
+            raise UsageError(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
         freeze_startup_objects()
         bus.announce()
         try:
@@ -150,6 +155,9 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
         finally:
             node.close()
     print(json.dumps({"robot": robot, **counters}))
+    if node.outcome is not None:
+        print(f"fovguard agent {robot}: {node.outcome}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -180,6 +188,11 @@ class RunRecord:
         for i in range(1, n_robots):
             bus.subscribe(bus.keys.diag(i), Diag, self._on_diag)
         bus.subscribe(bus.keys.all_stats(), Stats, self._on_stats)
+
+    def started(self) -> bool:
+        """Whether the simulator's clock has started (its first tick's ground truth was heard)."""
+        with self._lock:
+            return bool(self.truth)
 
     def _on_truth(self, m: Truth) -> None:
         if len(m.poses) == self.n:
@@ -252,6 +265,25 @@ def summarise(counters: dict[str, dict], launcher_rejected: int) -> dict:
     }
 
 
+def run_gaps(counters: dict[str, dict], missing_diag: int) -> dict:
+    """Whether the simulator ran every planned tick and every tick it asked for was answered, or
+    each gap has a counted cause (a robot skipped a frame for a newer one).
+
+    From the simulator's own final counters only: without them (the simulator died, or its
+    counters never arrived) nothing is accounted for."""
+    sim = counters.get("sim", {})
+    robots = [c for k, c in counters.items() if k.startswith("robot/")]
+    skipped = int(sum(c.get("skipped", 0) for c in robots))
+    out = {"ticks": sim.get("ticks"), "planned_ticks": sim.get("planned_ticks"), "asked": sim.get("asked"),
+           "answered": sim.get("answered"), "skipped": skipped, "missing_diag_steps": missing_diag}
+    if None in (out["ticks"], out["planned_ticks"], out["asked"], out["answered"]):
+        return {**out, "unanswered": None, "accounted": False}
+    unanswered = int(out["asked"] - out["answered"])
+    out["unanswered"] = unanswered
+    out["accounted"] = out["ticks"] == out["planned_ticks"] and unanswered <= skipped and missing_diag <= skipped
+    return out
+
+
 class Launcher:
     """Start the sim and N robots as local processes, watch them, stop them, report."""
 
@@ -304,10 +336,30 @@ class Launcher:
                 argv += ["--model", a.model]
             self.spawn(f"robot/{i}", argv)
 
-    def wait(self, stop: threading.Event, timeout_s: float) -> bool:
-        """Wait for the sim to finish and every robot to exit; False if stopped or timed out."""
+    def last_line(self, name: str) -> str:
+        """The last non-empty line of a child's log (its one-line reason when it failed)."""
+        try:
+            lines = [ln.strip() for ln in self.logs[name].read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        return lines[-1][:300] if lines else ""
+
+    def died(self, codes: dict[str, int | None]) -> list[str]:
+        """One line per child that exited non-zero: its status, its last words and its log."""
+        return [f"{name} exited with status {code}: {self.last_line(name) or '(no output)'} (log: {self.logs[name]})"
+                for name, code in codes.items() if code not in (0, None)]
+
+    def wait(self, stop: threading.Event, timeout_s: float, started: Callable[[], bool]) -> bool:
+        """Wait for the sim to finish and every robot to exit; False if stopped or timed out.
+
+        Before the run has started (started() is False) a child that exits fails the launch at once
+        (RunFailed with its one-line reason and its log): the clock must not start without it."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and not stop.is_set():
+            if not started():
+                gone = {name: p.poll() for name, p in self.procs.items() if p.poll() is not None}
+                if gone:
+                    raise RunFailed("; ".join(self.died(gone)) or f"{', '.join(gone)} exited before the run started")
             sim = self.procs["sim"].poll()
             if sim is not None:
                 grace = time.monotonic() + 10.0
@@ -371,21 +423,25 @@ def launch(args: argparse.Namespace) -> dict:
     ok = False
     try:
         launcher.start(endpoint)
-        ok = launcher.wait(stop, timeout_s=cfg.runtime.start_timeout_s + 30.0 + 20.0 * args.duration)
+        ok = launcher.wait(stop, cfg.runtime.start_timeout_s + 30.0 + 20.0 * args.duration, record.started)
     finally:
         codes = launcher.shutdown()
         time.sleep(0.2)
         counters = record.counters()
         rejected = bus.rejected_total()
         bus.close()
+    for line in launcher.died(codes):
+        print(f"fovguard launch: {line}", file=sys.stderr)
     a = record.arrays(cfg)
     if len(a["t"]) < 2:
         raise RunFailed(f"the run produced no ground truth (exit codes {codes}); see the logs in {out / 'logs'}")
     summary = summarise(counters, rejected)
     metrics = compute_metrics(a, cfg, args.controller, args.estimator, args.robots, links=summary.pop("links"))
     metrics.update(summary)
+    gaps = run_gaps(counters, int(a["missing_diag"]))
     metrics.update({"env": args.env, "clock": cfg.runtime.clock, "run": run, "interrupted": stop.is_set(),
-                    "completed": bool(ok) and all(c == 0 for c in codes.values()), "missing_diag_steps": int(a["missing_diag"]), "exit_codes": codes,
+                    "completed": bool(ok) and all(c == 0 for c in codes.values()) and gaps["accounted"],
+                    "gaps": gaps, "missing_diag_steps": int(a["missing_diag"]), "exit_codes": codes,
                     "link_config": {"drop_prob": cfg.link.drop_prob, "latency_ms": cfg.link.latency_ms,
                                     "jitter_ms": cfg.link.jitter_ms}, "counters": counters})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")

@@ -11,6 +11,13 @@ Clocks: realtime paces tick k to wall time start + k dt (a late tick is not skip
 the real-time factor); lockstep publishes a tick and waits until every live robot has answered
 it (or lockstep_timeout_s), so a run is reproducible and as fast as the CPU allows.
 
+A command is executed only as the answer to a stamp the node published to that robot (odometry
+for robot 0, which drives on it; camera frames for the followers) within the last second, and
+never for a stamp ahead of its clock: every other command is dropped and counted by reason
+(`rejected_future_cmd`, `rejected_unasked_cmd`). The node counts the stamps it asked robots to
+answer and the answers it got, so a run's report can tell answered ticks from gaps. Its
+publishers never block (common/bus.py), so a cut robot does not hold up the others' ticks.
+
 End-to-end latency is measured here, on one clock: from a camera frame's publication to the
 arrival of the command that answers it (CmdVel.stamp = the frame's stamp).
 """
@@ -28,7 +35,7 @@ import zenoh
 from common.bus import Bus
 from common.config import FovguardConfig
 from common.geometry import Pose
-from common.messages import Camera, Clock, CmdVel, Odom, Stats, Truth
+from common.messages import Camera, Clock, CmdVel, Odom, Stats, Truth, new_incarnation
 from deploy.recording import Recorder
 from sim.truth import pair_states
 from sim.unicycle import clip_command, integrate_unicycle
@@ -43,6 +50,8 @@ class SimResult:
     e2e_ms: list[float]
     lockstep_timeouts: int
     stopped_by_timeout: int
+    planned_ticks: int
+    max_tick_late_ms: float  # real time: the latest a tick was published after its wall-clock slot
 
     @property
     def realtime_factor(self) -> float:
@@ -76,7 +85,13 @@ class SimNode:
         self.lockstep = cfg.runtime.clock == "lockstep"
         self._lock = threading.Condition()
         self._cmd: list[CmdVel | None] = [None] * n_robots
-        self._published: dict[tuple[int, float], float] = {}  # (robot, stamp) -> wall time of the frame
+        self.inc = new_incarnation()
+        self._t = 0.0  # the clock: the stamp of the tick being published [s]
+        # (robot, stamp) a robot may answer -> wall time of the frame (None: odometry, no e2e sample)
+        self._asked: dict[tuple[int, float], float | None] = {}
+        self._final_t = math.inf  # stamps at or after it are not counted as asked (the run ends there)
+        self.asked = self.answered = 0
+        self.rejected = {"future_cmd": 0, "unasked_cmd": 0}
         self._e2e: list[float] = []
         self._alive: set[int] = set()
         self._foreign = 0  # commands on robot i's key that name another robot
@@ -111,10 +126,15 @@ class SimNode:
             if msg.robot != i:
                 self._foreign += 1
                 return
+            key = (i, msg.stamp)
+            if key not in self._asked:
+                self.rejected["future_cmd" if msg.stamp > self._t + 1e-9 else "unasked_cmd"] += 1
+                return
+            sent = self._asked.pop(key)
+            self.answered += msg.stamp < self._final_t
             prev = self._cmd[i]
-            if prev is None or (msg.stamp, msg.seq) >= (prev.stamp, prev.seq):
+            if prev is None or msg.stamp > prev.stamp:
                 self._cmd[i] = msg
-            sent = self._published.pop((i, msg.stamp), None)
             if sent is not None:
                 self._e2e.append(1e3 * (now - sent))
             self._lock.notify_all()
@@ -124,7 +144,7 @@ class SimNode:
         """Announce 'waiting' until every robot process is alive; returns the missing ones."""
         deadline = time.monotonic() + self.cfg.runtime.start_timeout_s
         while not stop.is_set() and time.monotonic() < deadline:
-            self.bus.publish(self.keys.clock(), Clock(0, 0.0, "waiting", self.cfg.runtime.clock))
+            self.bus.publish(self.keys.clock(), Clock(0, 0.0, "waiting", self.cfg.runtime.clock, self.inc))
             with self._lock:
                 if len(self._alive & set(range(self.n))) == self.n:
                     return set()
@@ -132,9 +152,19 @@ class SimNode:
         with self._lock:
             return set(range(self.n)) - self._alive
 
+    def _ask(self, i: int, t: float, frame: bool) -> None:
+        """Robot i may answer stamp t from now on (frame: its e2e latency is measured)."""
+        with self._lock:
+            self._asked[(i, t)] = time.perf_counter() if frame else None
+            self.asked += t < self._final_t
+
     def _publish_tick(self, k: int, t: float, poses: list[Pose], u_applied: np.ndarray, odom_every: int, cam_every: int) -> None:
+        with self._lock:
+            self._t = t
         if k % odom_every == 0:
             for i, p in enumerate(poses):
+                if i == 0:
+                    self._ask(0, t, frame=False)  # robot 0 drives on its odometry
                 self.bus.publish(self.keys.odom(i), Odom(i, k, t, p.x, p.y, p.theta, *map(float, u_applied[i])))
         frames = []
         if k % cam_every == 0:
@@ -144,10 +174,10 @@ class SimNode:
         visible = [False] + [self.world.leader_box(i) is not None for i in range(1, self.n)]
         self.bus.publish(self.keys.truth(), Truth(k, t, tuple(tuple(p) for p in poses), tuple(visible)))
         for i, msg in frames:
-            with self._lock:
-                self._published[(i, t)] = time.perf_counter()
+            if i > 0:
+                self._ask(i, t, frame=True)
             self.bus.publish(self.keys.camera(i), msg)
-        self.bus.publish(self.keys.clock(), Clock(k, t, "running", self.cfg.runtime.clock))
+        self.bus.publish(self.keys.clock(), Clock(k, t, "running", self.cfg.runtime.clock, self.inc))
 
     def _wait_commands(self, t: float) -> bool:
         """Lockstep: wait until every live robot answered stamp t; False on timeout."""
@@ -183,6 +213,9 @@ class SimNode:
         poses = self.world.poses()
         u_applied = np.zeros((self.n, 2))
         timeouts = stopped = 0
+        late = 0.0
+        with self._lock:
+            self._final_t = n_ticks * dt - 1e-9  # the last tick is published, never waited for
         start = time.perf_counter()
         k = 0
         for k in range(n_ticks + 1):
@@ -195,9 +228,10 @@ class SimNode:
                     timeouts += not self._wait_commands(t_prev)
                 else:
                     stop.wait(max(0.0, start + t - time.perf_counter()))
+                    late = max(late, time.perf_counter() - start - t)
                 with self._lock:
                     cmds = list(self._cmd)
-                    self._published = {key: w for key, w in self._published.items() if key[1] > t - 1.0}
+                    self._asked = {key: w for key, w in self._asked.items() if key[1] > t - 1.0}
                 for i, c in enumerate(cmds):
                     fresh = c is not None and t_prev - c.stamp <= self.cfg.runtime.cmd_timeout_s
                     stopped += c is not None and not fresh
@@ -209,7 +243,7 @@ class SimNode:
         wall = time.perf_counter() - start
         with self._lock:
             e2e = list(self._e2e)
-        return SimResult(k, k * dt, wall, e2e, timeouts, stopped)
+        return SimResult(k, k * dt, wall, e2e, timeouts, stopped, n_ticks, 1e3 * late)
 
     def finish(self, result: SimResult) -> None:
         """Tell the robots the run is over and publish the final counters."""
@@ -219,12 +253,14 @@ class SimNode:
             "realtime_factor": result.realtime_factor, "e2e_p50_ms": e2e["p50"] or math.nan,
             "e2e_p99_ms": e2e["p99"] or math.nan, "e2e_n": e2e["n"], "lockstep_timeouts": result.lockstep_timeouts,
             "cmd_timeout_robot_ticks": result.stopped_by_timeout, "rejected_payloads": self.bus.rejected_total(),
-            "foreign_cmds": self._foreign,
+            "foreign_cmds": self._foreign, "planned_ticks": result.planned_ticks,
+            "max_tick_late_ms": result.max_tick_late_ms, "asked": self.asked, "answered": self.answered,
+            **{f"rejected_{k}": v for k, v in self.rejected.items()},
         }
         counters = {key: (v if v == v else -1.0) for key, v in counters.items()}  # NaN -> -1 (no sample)
         for _ in range(3):  # best effort: the clock and counters are what shut the run down
             self.bus.publish(self.keys.stats("sim"), Stats("sim", result.sim_time_s, counters))
-            self.bus.publish(self.keys.clock(), Clock(result.ticks, result.sim_time_s, "done", self.cfg.runtime.clock))
+            self.bus.publish(self.keys.clock(), Clock(result.ticks, result.sim_time_s, "done", self.cfg.runtime.clock, self.inc))
             time.sleep(0.05)
 
     def close(self) -> None:

@@ -34,9 +34,9 @@ def _examples():
         Camera.from_arrays(2, 7, 1.5, rgb, depth),
         Odom(1, 3, 0.1, 1.0, -2.0, 0.5, 0.3, -0.1),
         CmdVel(1, 4, 0.1, 0.3, 0.2),
-        State(0, 5, 0.2, 0.3, 0.1, -3.0),
+        State(0, 5, 0.2, 0.3, 0.1, -3.0, 7),
         Truth(9, 0.3, ((0.0, 1.0, 0.2), (1.0, 2.0, 0.3)), (False, True)),
-        Clock(1, 0.033, "running", "lockstep"),
+        Clock(1, 0.033, "running", "lockstep", 9),
         Diag(2, 1, 0.1, "tracking", 1, (1.5, 1.0), (1.5, NAN, 0.1), True, (0.3, 0.1), (0.4, 0.2),
              (1.0, 6.0, 0.5, 0.4), (False, False, True, False), True, 0.0, 12.0, (1.0, 2.0, 30.0, 40.0), 0.03, 1.2),
         Stats("robot/1", 2.0, {"frames": 10, "skipped": 0, "rate": 29.5}),
@@ -68,7 +68,7 @@ def test_every_strict_prefix_is_rejected(msg):
 
 
 def test_wrong_version_kind_extra_missing_and_bad_types_are_rejected():
-    good, _ = _split(State(0, 1, 0.2, 0.3, 0.1, 0.0).encode())
+    good, _ = _split(State(0, 1, 0.2, 0.3, 0.1, 0.0, 1).encode())
     for mutate in (
         lambda b: b.update(_v=SCHEMA_VERSION + 1),
         lambda b: b.update(_k="odom"),
@@ -85,7 +85,7 @@ def test_wrong_version_kind_extra_missing_and_bad_types_are_rejected():
         with pytest.raises(DecodeError):
             State.decode(_frame(body))
     with pytest.raises(DecodeError):  # the frame length must match exactly
-        State.decode(State(0, 1, 0.2, 0.3, 0.1, 0.0).encode() + b"\x00")
+        State.decode(State(0, 1, 0.2, 0.3, 0.1, 0.0, 1).encode() + b"\x00")
     # A valid message of another kind is not this kind.
     with pytest.raises(DecodeError):
         Odom.decode(CmdVel(1, 1, 0.0, 0.0, 0.0).encode())

@@ -61,7 +61,7 @@ def test_typed_pub_sub_between_peers_through_the_hub_and_rejected_payloads_count
         for bus in (hub, a, b):
             bus.announce()
         assert _wait(lambda: {"sim", "robot/0", "robot/1"} <= hub.alive())
-        msg = State(0, 1, 0.5, 0.3, 0.1, 1.2)
+        msg = State(0, 1, 0.5, 0.3, 0.1, 1.2, 1)
         assert _wait(lambda: (a.publish(a.keys.state(0), msg), got)[1], timeout=5.0)  # peers reach each other
         a.put_raw(a.keys.state(0), b"\x00garbage")
         a.put_raw(a.keys.state(0), msg.encode()[:-4])
