@@ -12,11 +12,13 @@ from collections import Counter
 class SimClock:
     """The robot's view of the simulator's clock, and how far ahead of it a stamp may lie.
 
-    The reference is the newest stamp of the simulator's own Clock messages (of the incarnation
-    heard first). Simulation time cannot run faster than `max_rate` times the wall clock (1.5 on
-    the real-time clock; lockstep runs as fast as the CPU allows, bounded by 100), so a stamp is
+    The reference is a stamp of the simulator's own Clock messages (of the incarnation heard
+    first). Simulation time cannot run faster than `max_rate` times the wall clock (1.5 on the
+    real-time clock; lockstep runs as fast as the CPU allows, bounded by 100), so a stamp is
     plausible when stamp <= reference + lead_s + max_rate * (wall time since the reference). A
-    frame of tick k arrives before that tick's clock, hence lead_s (default 1 s).
+    frame of tick k arrives before that tick's clock, hence lead_s (default 1 s). A newer clock
+    replaces the reference only when it gives the tighter bound: clocks delayed by a stall
+    arrive in a burst, and each would otherwise pull the bound below the present.
     """
 
     def __init__(self, lead_s: float, max_rate: float, now: float) -> None:
@@ -38,7 +40,7 @@ class SimClock:
             return "foreign_clock"
         elif not self.plausible(stamp, now):
             return "future_clock"
-        if stamp >= self.stamp:
+        if stamp - self.stamp > self.max_rate * (now - self._since):  # a tighter bound than the old one
             self.stamp, self._since = stamp, now
         self.heard_at = now
         return None

@@ -98,7 +98,8 @@ class AgentNode:
         self._sim_gone = False  # the simulator's liveliness token was withdrawn
         bus.watch_alive("sim", self._on_sim_alive)
         self.count = {"frames": 0, "processed": 0, "skipped": 0, "odom": 0, "steps": 0, "late_truth": 0,
-                      "foreign": 0, "max_input_gap_ms": 0.0}
+                      "foreign": 0, "max_input_gap_ms": 0.0, "max_publish_ms": 0.0,
+                      "max_clock_gap_ms": 0.0}
         self._compute_ms: list[float] = []  # frame received -> command published [ms]
         # of which the estimator's estimate() call and its parts [ms] (PerceptionEstimate.timings_ms)
         self._estimate_ms: dict[str, list[float]] = {part: [] for part in TIMED_PARTS}
@@ -190,10 +191,13 @@ class AgentNode:
     def _on_clock(self, m: Clock) -> None:
         now = time.monotonic()
         with self._cv:
+            heard = self.clock.heard_at
             reason = self.clock.offer(m.inc, m.stamp, now)
             if reason is not None:
                 self.rejected[reason] += 1
                 return
+            if heard is not None:
+                self.count["max_clock_gap_ms"] = max(self.count["max_clock_gap_ms"], 1e3 * (now - heard))
             if m.state == "running":
                 if self._running_stamp == -math.inf and self._state_at is None:
                     self._state_at = now  # the leader's silence counts from the first tick
@@ -217,8 +221,10 @@ class AgentNode:
     def _publish(self, stamp: float, u: np.ndarray, theta: float) -> None:
         v, w = float(u[0]), float(u[1])
         self.seq += 1
+        t0 = time.perf_counter()
         self.bus.publish(self.keys.state(self.i), State(self.i, self.seq, stamp, v, w, theta, self.inc))
         self.bus.publish(self.keys.cmd_vel(self.i), CmdVel(self.i, self.seq, stamp, v, w))
+        self.count["max_publish_ms"] = max(self.count["max_publish_ms"], 1e3 * (time.perf_counter() - t0))
 
     def stats(self) -> dict:
         c = dict(self.count)

@@ -1,0 +1,93 @@
+"""What a robot and the simulator admit: plausible stamps, answers to published stamps, a
+restarted leader's new incarnation, a 'done' only from the simulator's last tick; and a launch
+whose robot cannot start fails fast with the robot's reason."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.admission import LeaderGate, SimClock
+from common.bus import Bus
+from common.config import BusConfig
+from common.messages import Camera, Clock, CmdVel, State
+from test_runtime_faults import SHORT, _launch, _port, _wait
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_sim_clock_rejects_stamps_from_the_future_and_other_simulators():
+    c = SimClock(lead_s=1.0, max_rate=1.5, now=0.0)
+    assert c.offer(7, 0.0, now=0.0) is None
+    assert c.plausible(0.9, now=0.0) and not c.plausible(1.0e6, now=0.0)
+    assert c.offer(7, 1.0e6, now=0.1) == "future_clock"
+    assert c.offer(8, 0.1, now=0.1) == "foreign_clock"
+    assert c.plausible(20.0, now=15.0)  # a 15 s silence (a cut): the simulator went on meanwhile
+    assert c.offer(7, 10.0, now=10.0) is None
+    # Clocks delayed by a stall arrive in a burst: an old one must not pull the bound below the present.
+    assert c.offer(7, 5.0, now=13.0) is None
+    assert c.plausible(13.5, now=13.0)
+
+
+def test_leader_gate_takes_a_restarted_leader_at_once_and_drops_the_old_ones_leftovers():
+    g = LeaderGate(silence_s=0.5)
+    assert g.offer(inc=100, seq=1, t=0.0) and g.offer(100, 2, 0.1)
+    assert not g.offer(100, 2, 0.2)  # a replay
+    assert g.offer(200, 1, 0.3)  # restarted: its seq starts again
+    assert not g.offer(100, 3, 0.4)  # the old incarnation's leftover
+    assert g.offer(200, 2, 0.5)
+    assert g.offer(50, 1, 1.2)  # a smaller incarnation (clock set back) once the current one is silent
+    assert g.rejected == {"not_newer_state": 1, "old_incarnation": 1}
+
+
+def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_path):
+    run, port = f"admit{os.getpid()}", _port()
+    proc = _launch(tmp_path, run, port, 8.0)
+    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "forger", timeout_s=30)
+    try:
+        clocks: list[Clock] = []
+        bus.subscribe(bus.keys.clock(), Clock, lambda m: clocks.append(m) if m.state == "running" else None)
+        assert _wait(lambda: clocks and clocks[-1].stamp > 2.0, 120), "the chain never started"
+        k = bus.keys
+        frame = Camera.from_arrays(1, 10**6, 1.0e6, np.zeros((120, 160, 3), np.uint8), np.ones((120, 160), np.float32))
+        for j in range(10):
+            last = clocks[-1]
+            bus.publish(k.cmd_vel(1), CmdVel(1, 10**6, 1.0e6, 0.0, 7.0))  # from the future: would spin robot 1
+            bus.publish(k.cmd_vel(1), CmdVel(1, 10**6, last.stamp - 0.0123, 0.0, 7.0))  # answers no frame
+            bus.publish(k.camera(1), frame)
+            bus.publish(k.state(0), State(0, 10**6 + j, 1.0e6, 1.0, 7.0, 0.0, last.inc + 1))
+            bus.publish(k.clock(), Clock(last.seq, last.stamp, "done", "lockstep", last.inc))  # names the last tick
+            time.sleep(0.1)
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-2000:]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    c = m["counters"]
+    assert m["completed"] and m["gaps"]["unanswered"] == 0, m["gaps"]
+    assert c["sim"]["rejected_future_cmd"] >= 10 and c["sim"]["rejected_unasked_cmd"] >= 10
+    assert c["robot/1"]["rejected_future_frame"] >= 10 and c["robot/1"]["rejected_future_state"] >= 10
+    assert all(c[f"robot/{i}"]["rejected_contradicted_done"] >= 1 for i in range(3))
+    assert all(c[f"robot/{i}"]["steps"] >= c["sim"]["ticks"] for i in range(3))  # nobody left early
+    assert [p["fov_violation_steps"] for p in m["pairs"]] == [0, 0]
+
+
+def test_launch_with_a_robot_that_cannot_start_fails_fast_naming_its_log(tmp_path):
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(SHORT)
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "learned",
+                        "--model", str(tmp_path / "missing.pt"), "--lockstep", "--config", str(cfg), "--no-rrd",
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 1, r.stderr
+    assert time.monotonic() - t0 < 60  # not the whole mission without its followers
+    lines = r.stderr.strip().splitlines()
+    assert lines and all(ln.startswith("fovguard launch: ") for ln in lines), r.stderr
+    assert any("missing.pt" in ln and ("robot/1" in ln and "robot_1.log" in ln or "robot/2" in ln and "robot_2.log" in ln)
+               for ln in lines), r.stderr
