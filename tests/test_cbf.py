@@ -1,13 +1,17 @@
 """The CBF-QP filter against an independent solver, its constraints, infeasibility and bad input."""
 
 import math
+from collections import Counter
 
 import cvxpy as cp
 import numpy as np
 import pytest
+from scipy.optimize import linprog
 
-from agents.control.cbf import CBFFilter, Measurement, PassThroughFilter, SafeSet, constraint_rows, make_filter
-from agents.control.formation import FormationController
+from agents.control.cbf import (
+    CBFFilter, Measurement, PassThroughFilter, SafeSet, constraint_rows, exact_qp, make_filter, qp_rows,
+)
+from agents.control.formation import FormationController, f_matrix, g_matrix
 from common.config import FovguardConfig
 from common.geometry import Pose, PairState, follower_pose_for, pair_state
 
@@ -17,16 +21,37 @@ UB = np.array([CFG.actuator.v_max_mps, CFG.actuator.w_max_rps])
 P_DIAG = [CFG.cbf.weight_v, CFG.cbf.weight_w]
 
 
-def _filter() -> CBFFilter:
-    return CBFFilter(SAFE, CFG.cbf, CFG.actuator, CFG.controller)
+# The paper's compact form, the oracle of the filter's unrolled rows: A r + C (theta_i - theta_{i-1}), r = [L, alpha].
+_A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+_CBAR = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+
+
+def _matrix_rows(meas, u_leader, safe=SAFE, gamma=CFG.cbf.gamma, d=CFG.controller.d_m):
+    """(G, b, h): G = A g + Cbar, b = -gamma h - (A f - Cbar) u_leader, A's bearing rows gaining k dL/dt."""
+    h = safe.barriers(meas.L, meas.phi)
+    k = safe.width_gain(meas.L)
+    A = _A + np.array([[0.0, 0.0], [0.0, 0.0], [k, 0.0], [k, 0.0]])
+    G = A @ g_matrix(meas.phi, meas.L, d) + _CBAR
+    b = -np.asarray(gamma) * np.asarray(h) - (A @ f_matrix(meas.alpha, meas.L) - _CBAR) @ np.asarray(u_leader, float)
+    return G, b, h
+
+
+def _rows(meas, u_leader, safe=SAFE):
+    """The filter's rows as arrays: G (4x2), b (4), h."""
+    G, b, h = constraint_rows(meas, u_leader, safe, CFG.cbf.gamma, CFG.controller.d_m)
+    return np.reshape(G, (4, 2)), np.asarray(b), h
+
+
+def _filter(cbf=CFG.cbf) -> CBFFilter:
+    return CBFFilter(SAFE, cbf, CFG.actuator, CFG.controller)
 
 
 def _reference(nominal, G, b):
-    """The same QP solved by Clarabel (interior point) through cvxpy: None when infeasible."""
+    """The same QP solved by Clarabel (interior point, tight tolerances) through cvxpy: None when infeasible."""
     u = cp.Variable(2)
     P = np.diag(P_DIAG)
     prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(u - nominal, P)), [G @ u >= b, u >= -UB, u <= UB])
-    prob.solve(solver=cp.CLARABEL)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
     return u.value if prob.status == cp.OPTIMAL else None
 
 
@@ -45,7 +70,7 @@ def test_matches_independent_solver_and_satisfies_constraints():
     solved = modified = 0
     for m, u_l, nominal in _instances(300):
         r = filt.certify(nominal, m, u_l)
-        G, b, h = constraint_rows(m, u_l, SAFE, CFG.cbf.gamma, CFG.controller.d_m)
+        G, b, h = _rows(m, u_l)
         ref = _reference(nominal, G, b)
         assert np.all(np.isfinite(r.u))
         assert np.all(np.abs(r.u) <= UB + 1e-9)
@@ -56,12 +81,11 @@ def test_matches_independent_solver_and_satisfies_constraints():
         solved += 1
         modified += r.modified
         assert r.slack == 0.0
-        # As good as the reference optimum, to the solvers' tolerance; where the active barrier
-        # runs almost along the cost's level set the two minimisers may differ by ~1e-4.
+        # The reference optimum, to Clarabel's tolerance: the filter's answer is KKT-checked or exact.
         cost = lambda u: 0.5 * float((u - nominal) @ np.diag(P_DIAG) @ (u - nominal))  # noqa: E731
         assert cost(r.u) <= cost(ref) + 1e-6 * max(1.0, cost(ref))
-        np.testing.assert_allclose(r.u, ref, atol=1e-3)
-        assert np.all(G @ r.u >= b - 1e-4)  # every barrier condition holds
+        np.testing.assert_allclose(r.u, ref, atol=1e-5)
+        assert np.all(G @ r.u >= b - 1e-6)  # every barrier condition holds
         if not r.modified:
             np.testing.assert_allclose(r.u, np.clip(nominal, -UB, UB), atol=1e-5)
     assert solved > 250 and modified > 30  # the sample exercises both regimes
@@ -84,7 +108,7 @@ def test_infeasible_instance_gives_finite_command_and_slack():
     # L' >= gamma (L_min - L) > 0 that h1 needs.
     m = Measurement(0.3, 0.0, 0.0)
     u_l = np.array([-CFG.actuator.v_max_mps, 0.0])
-    G, b, _ = constraint_rows(m, u_l, SAFE, CFG.cbf.gamma, CFG.controller.d_m)
+    G, b, _ = _rows(m, u_l)
     assert _reference(np.zeros(2), G, b) is None
     r = filt.certify(np.array([0.2, 0.0]), m, u_l)
     assert np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= UB)
@@ -106,6 +130,25 @@ def test_bad_input_stops_instead_of_nan(bad):
         assert np.all(r.u == 0.0) and r.status == "invalid_input"
 
 
+def test_rows_overflowing_from_a_tiny_range_stop_instead_of_raising():
+    r = _filter().certify(np.array([0.1, 0.0]), Measurement(1e-320, 0.0, 0.3), np.array([0.3, 0.0]))
+    assert np.all(r.u == 0.0) and r.status == "invalid_input"
+
+
+def test_exact_qp_on_hand_solved_cases():
+    """Unconstrained, one active barrier, a vertex of two, and an empty set; p weighs v and omega apart."""
+    box = qp_rows([0.0] * 8, [-1.0] * 4, (1.0, 2.0))  # barriers 0 u >= -1 always hold
+    assert exact_qp((1.0, 1.0), (0.2, -0.3), box) == pytest.approx((0.2, -0.3))
+    assert exact_qp((1.0, 1.0), (3.0, -5.0), box) == pytest.approx((1.0, -2.0))  # the box corner
+    one = qp_rows([1.0, 1.0] + [0.0] * 6, [1.0, -1.0, -1.0, -1.0], (1.0, 2.0))  # v + omega >= 1
+    assert exact_qp((1.0, 3.0), (0.0, 0.0), one) == pytest.approx((0.75, 0.25))  # P-projection: omega costs more
+    two = qp_rows([1.0, 1.0, 1.0, -1.0] + [0.0] * 4, [1.0, 0.5, -1.0, -1.0], (1.0, 2.0))  # and v - omega >= 0.5
+    assert exact_qp((1.0, 1.0), (0.0, 0.0), two) == pytest.approx((0.75, 0.25))
+    empty = qp_rows([1.0, 0.0, -1.0, 0.0] + [0.0] * 4, [0.5, -0.4, -1.0, -1.0], (1.0, 2.0))  # 0.5 <= v <= 0.4
+    assert exact_qp((1.0, 1.0), (0.0, 0.0), empty) is None
+    assert exact_qp((1.0, 1.0), (math.nan, 0.0), box) is None
+
+
 def test_baseline_passes_the_nominal_through():
     filt = make_filter("baseline", CFG.camera, CFG.cbf, CFG.actuator, CFG.controller)
     r = filt.certify(np.array([0.2, 3.0]), Measurement(1.5, 0.3, -0.5), np.array([0.3, 0.0]))
@@ -117,11 +160,10 @@ def test_baseline_passes_the_nominal_through():
 
 def test_fast_rows_match_the_matrix_formulation():
     """The filter's plain-float G and b equal A g + Cbar and -gamma h - (A f - Cbar) u_{i-1}."""
-    filt = _filter()
     for m, u_l, _ in _instances(50, seed=4):
-        G_fast, b_fast, h_fast = filt._rows(m, u_l)
-        G, b, h = constraint_rows(m, u_l, SAFE, CFG.cbf.gamma, CFG.controller.d_m)
-        np.testing.assert_allclose(np.reshape(G_fast, (4, 2)), G, atol=1e-12)
+        G_fast, b_fast, h_fast = _rows(m, u_l)
+        G, b, h = _matrix_rows(m, u_l)
+        np.testing.assert_allclose(G_fast, G, atol=1e-12)
         np.testing.assert_allclose(b_fast, b, atol=1e-12)
         assert h_fast == h
 
@@ -142,7 +184,7 @@ def test_barrier_rows_give_the_rate_of_change_of_h_along_the_unicycles(r):
         leader = Pose(rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-math.pi, math.pi))
         follower = follower_pose_for(leader, state, d)
         u_l, u = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.5, 0.5, 2)
-        G, b, h = constraint_rows(Measurement(*state), u_l, safe, tuple(gamma), d)
+        G, b, h = _rows(Measurement(*state), u_l, safe)
         ahead = pair_state(_moved(leader, u_l, dt), _moved(follower, u, dt), d)
         behind = pair_state(_moved(leader, u_l, -dt), _moved(follower, u, -dt), d)
         h_dot = (np.array(safe.barriers(ahead.L, ahead.phi)) - np.array(safe.barriers(behind.L, behind.phi))) / (2 * dt)
@@ -154,3 +196,136 @@ def test_the_bearing_bound_narrows_by_the_leader_half_width_at_its_range():
     assert h_far[3] == pytest.approx(SAFE.psi - math.atan(CFG.cbf.leader_half_width_m / 6.0))
     assert h_near[3] == pytest.approx(SAFE.psi - math.atan(CFG.cbf.leader_half_width_m / 1.0))
     assert h_near[2] == h_near[3] < h_far[3] < SAFE.psi
+
+
+# ---- The last resort: 2,000 random states, thin and infeasible ones built on purpose -----------------------------
+
+RHO = CFG.cbf.slack_weight
+THIN_RADIUS = 1e-3  # a feasible set whose largest inscribed disc has a radius below this [box units] is thin
+
+
+def _chebyshev_radius(G, b):
+    """Radius of the largest disc inside {G u >= b, |u| <= UB} (negative: infeasible), by an LP (HiGHS)."""
+    A = np.vstack([G, np.eye(2), -np.eye(2)])
+    c = np.concatenate([b, -UB, -UB])
+    norms = np.linalg.norm(A, axis=1)
+    # max r  s.t.  a_j u - r |a_j| >= c_j, written as -a_j u + r |a_j| <= -c_j.
+    res = linprog([0.0, 0.0, -1.0], A_ub=np.column_stack([-A, norms]), b_ub=-c,
+                  bounds=[(None, None), (None, None), (None, 1.0)], method="highs",
+                  options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10})
+    assert res.status == 0, res.message
+    return -res.fun
+
+
+def _leader_speed_limit(m, side):
+    """The leader speed v_{i-1} [m/s] at which the QP at state m turns infeasible, from above (side +1) or
+    below (-1), by an LP over (v, omega, v_{i-1}); None when it lies outside [-3, 3]."""
+    G, b0, _ = _rows(m, (0.0, 0.0))
+    _, b1, _ = _rows(m, (1.0, 0.0))  # b is affine in v_{i-1} (and does not depend on omega_{i-1})
+    # G u - (b1 - b0) v_l >= b0  ->  -G u + (b1 - b0) v_l <= -b0
+    res = linprog([0.0, 0.0, -side], A_ub=np.column_stack([-G, b1 - b0]), b_ub=-b0,
+                  bounds=[(-UB[0], UB[0]), (-UB[1], UB[1]), (-3.0, 3.0)], method="highs")
+    if res.status != 0 or abs(res.x[2]) > 2.999:
+        return None
+    return res.x[2]
+
+
+def _edge_states(n, rng):
+    """States near the FOV edge and near D_min (or D_max) with large nominal commands, the leader's speed
+    set just inside (thin feasible set) or just outside (infeasible) its feasibility limit."""
+    out = []
+    while len(out) < n:
+        L = rng.choice([SAFE.L_min, SAFE.L_max]) + rng.uniform(-0.1, 0.1) if rng.random() < 0.7 else rng.uniform(0.5, 8)
+        edge = SAFE.psi - math.atan2(SAFE.r, L)
+        phi = rng.choice([-1.0, 1.0]) * (edge + rng.uniform(-0.05, 0.02))
+        m = Measurement(L, rng.uniform(-1.5, 1.5), phi)
+        side = rng.choice([-1.0, 1.0])
+        limit = _leader_speed_limit(m, side)
+        if limit is None:
+            continue
+        inside = len(out) % 2 == 0
+        v_l = limit + (-side if inside else side) * 10 ** rng.uniform(-6, -2)
+        nominal = rng.uniform(-1.5, 1.5, 2) * UB
+        out.append((m, np.array([v_l, rng.uniform(-1, 1)]), nominal))
+    return out
+
+
+def _uniform_states(n, rng):
+    """States over and beyond the safe set, leader commands and nominal commands over and beyond the box."""
+    return [(Measurement(rng.uniform(0.4, 8.5), rng.uniform(-1.5, 1.5), rng.uniform(-0.6, 0.6)),
+             rng.uniform(-1.0, 1.0, 2), rng.uniform(-1.2, 1.2, 2) * UB) for _ in range(n)]
+
+
+def _qp_reference():
+    """Clarabel (interior point) through cvxpy, tight tolerances: solve(G, b, nominal) -> u or None."""
+    G, b, n = cp.Parameter((4, 2)), cp.Parameter(4), cp.Parameter(2)
+    u = cp.Variable(2)
+    cost = 0.5 * cp.quad_form(u, np.diag(P_DIAG)) - (np.diag(P_DIAG) @ n) @ u  # DPP: the same minimiser
+    prob = cp.Problem(cp.Minimize(cost), [G @ u >= b, u >= -UB, u <= UB])
+
+    def solve(G_, b_, n_):
+        G.value, b.value, n.value = G_, b_, n_
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
+        return u.value if prob.status == cp.OPTIMAL else None
+    return solve
+
+
+def _slack_reference():
+    """The relaxed QP (one slack per barrier, weight slack_weight) by Clarabel: solve(G, b, nominal) -> (u, s)."""
+    G, b, n = cp.Parameter((4, 2)), cp.Parameter(4), cp.Parameter(2)
+    u, s = cp.Variable(2), cp.Variable(4)
+    cost = 0.5 * cp.quad_form(u, np.diag(P_DIAG)) - (np.diag(P_DIAG) @ n) @ u + 0.5 * RHO * cp.sum_squares(s)
+    prob = cp.Problem(cp.Minimize(cost), [G @ u + s >= b, s >= 0, u >= -UB, u <= UB])
+
+    def solve(G_, b_, n_):
+        G.value, b.value, n.value = G_, b_, n_
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
+        assert prob.status == cp.OPTIMAL
+        return u.value, s.value
+    return solve
+
+
+def test_random_states_feasible_answers_are_exact_and_infeasible_ones_match_the_slack_qp():
+    """Wherever a feasible point exists the answer is feasible to 1e-6 and within 1e-5 of the optimum;
+    where none exists the slack answer matches an independent solve. Run on the default filter and on
+    one whose hard-QP OSQP stops after 10 iterations, so that the exact fallback answers most calls."""
+    rng = np.random.default_rng(18)
+    states = _uniform_states(800, rng) + _edge_states(1200, rng)
+    qp_ref, slack_ref = _qp_reference(), _slack_reference()
+    filters = {"default": _filter(), "max_iter=10": _filter()}
+    filters["max_iter=10"]._hard.update_settings(max_iter=10)
+    counts = {"wide": 0, "thin": 0, "infeasible": 0}
+    statuses = {k: Counter() for k in filters}
+    err = {"violation": 0.0, "from_optimum": 0.0, "exact_from_optimum": 0.0, "relaxed_from_reference": 0.0}
+    for m, u_l, nominal in states:
+        G, b, h = _rows(m, u_l)
+        radius = _chebyshev_radius(G, b)
+        assert abs(radius) > 1e-9, "a state on the feasibility boundary would be ambiguous"
+        exact = exact_qp(tuple(P_DIAG), tuple(nominal), qp_rows(G.ravel().tolist(), b.tolist(), tuple(UB)))
+        if radius > 0:
+            counts["thin" if radius < THIN_RADIUS else "wide"] += 1
+            ref = qp_ref(G, b, nominal)
+            assert ref is not None and exact is not None
+            err["exact_from_optimum"] = max(err["exact_from_optimum"], float(np.max(np.abs(exact - ref))))
+        else:
+            counts["infeasible"] += 1
+            assert exact is None
+            ref_u, ref_s = slack_ref(G, b, nominal)
+        for name, filt in filters.items():
+            r = filt.certify(nominal, m, u_l)
+            statuses[name][r.status.split(" (")[0]] += 1  # solved, solved inaccurate, exact, relaxed
+            assert np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= UB)
+            if radius > 0:
+                assert r.slack == 0.0, (name, r.status)
+                err["violation"] = max(err["violation"], float(np.max(b - G @ r.u)))
+                err["from_optimum"] = max(err["from_optimum"], float(np.max(np.abs(r.u - ref))))
+            else:
+                assert r.status.startswith("relaxed"), (name, r.status)
+                err["relaxed_from_reference"] = max(err["relaxed_from_reference"], float(np.max(np.abs(r.u - ref_u))))
+                assert r.slack == pytest.approx(float(np.max(ref_s)), abs=1e-5)
+    print(f"\n2,000 states: {counts}; statuses {({k: dict(c) for k, c in statuses.items()})}; max errors {err}")
+    assert counts["thin"] >= 200 and counts["infeasible"] >= 200 and counts["wide"] >= 200
+    assert statuses["max_iter=10"]["exact"] >= 200 and statuses["default"]["exact"] > 0  # the fallback ran
+    assert err["violation"] <= 1e-6
+    assert err["from_optimum"] <= 1e-5 and err["exact_from_optimum"] <= 1e-5
+    assert err["relaxed_from_reference"] <= 1e-5

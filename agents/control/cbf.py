@@ -30,13 +30,7 @@ import numpy as np
 import osqp
 from scipy import sparse
 
-from agents.control.formation import f_matrix, g_matrix
 from common.config import ActuatorConfig, CameraConfig, CBFConfig, ControllerConfig
-
-# Barrier rows: A r + C (theta_i - theta_{i-1}) with r = [L, alpha] (paper eq. compact CBF).
-_A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
-_CBAR = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
-
 
 class Measurement(NamedTuple):
     """What the follower knows of its pair: L [m], alpha [rad], phi [rad]."""
@@ -95,6 +89,8 @@ class SafetyFilter(Protocol):
 
 
 _SOLVED = (1, 2)  # OSQP status_val: solved, solved inaccurate
+_ROW_TOL = 1e-9  # exact points: a row a u >= c holds to _ROW_TOL (1 + |c|), a multiplier is >= -_ROW_TOL
+Row = tuple[float, float, float]  # (a0, a1, c): the half-plane a0 v + a1 omega >= c
 
 
 def _finite(*xs: float) -> bool:
@@ -107,14 +103,105 @@ def _stop(nominal: np.ndarray, h: tuple, status: str) -> FilterResult:
 
 def constraint_rows(
     meas: Measurement, u_leader: np.ndarray, safe: SafeSet, gamma: tuple, d: float
-) -> tuple[np.ndarray, np.ndarray, tuple]:
-    """(G, b, h) of the barrier constraints G u >= b at this state (4x2, 4, 4)."""
-    h = safe.barriers(meas.L, meas.phi)
-    k = safe.width_gain(meas.L)
-    A = _A + np.array([[0.0, 0.0], [0.0, 0.0], [k, 0.0], [k, 0.0]])  # the bearing rows also see dL/dt
-    G = A @ g_matrix(meas.phi, meas.L, d) + _CBAR
-    b = -np.asarray(gamma) * np.asarray(h) - (A @ f_matrix(meas.alpha, meas.L) - _CBAR) @ np.asarray(u_leader, float)
+) -> tuple[list[float], list[float], tuple[float, float, float, float]]:
+    """(G, b, h) of the barrier constraints G u >= b at this state, in plain floats (cheaper than numpy
+    for 4x2): G row-major (8 numbers), b (4), h (4). Rows 1-2 in m/s, rows 3-4 in rad/s; d [m] is the
+    follower's camera offset; u_leader = [v m/s, omega rad/s].
+
+    G = A g + Cbar and b = -gamma h - (A f - Cbar) u_leader, with the bearing rows of A gaining k in
+    their L column (k = SafeSet.width_gain)."""
+    L, alpha, phi = meas
+    c, s = math.cos(phi), math.sin(phi)
+    g00, g01, g10, g11 = -c, -d * s, -s / L, d * c / L  # g = [[-cos phi, -d sin phi], [-sin phi / L, d cos phi / L]]
+    vl, wl = float(u_leader[0]), float(u_leader[1])
+    fL = math.cos(alpha) * vl  # row L of f u_leader, f = [[cos a, 0], [-sin a / L, 1]]
+    fa = -math.sin(alpha) / L * vl + wl  # row alpha of f u_leader
+    h = safe.barriers(L, phi)
+    k = safe.width_gain(L)
+    g1, g2, g3, g4 = gamma
+    # A g + Cbar: rows (g_L), (-g_L), (-g_a - [0,1] + k g_L), (g_a + [0,1] + k g_L); (A f - Cbar) u_l likewise.
+    G = [g00, g01, -g00, -g01, -g10 + k * g00, -g11 - 1.0 + k * g01, g10 + k * g00, g11 + 1.0 + k * g01]
+    b = [-g1 * h[0] - fL, -g2 * h[1] + fL, -g3 * h[2] + fa - wl - k * fL, -g4 * h[3] - fa + wl - k * fL]
     return G, b, h
+
+
+def qp_rows(G: list[float], b: list[float], ub: tuple[float, float]) -> list[Row]:
+    """The eight half-planes of the QP: the four barrier rows (G row-major, 8 numbers; b) then the box
+    v <= ub[0], v >= -ub[0], omega <= ub[1], omega >= -ub[1]."""
+    vm, wm = ub
+    return [
+        (G[0], G[1], b[0]), (G[2], G[3], b[1]), (G[4], G[5], b[2]), (G[6], G[7], b[3]),
+        (-1.0, 0.0, -vm), (1.0, 0.0, -vm), (0.0, -1.0, -wm), (0.0, 1.0, -wm),
+    ]
+
+
+def _face_point(
+    rows: list[Row], p: tuple[float, float], n: tuple[float, float]
+) -> tuple[float, float, list[float]] | None:
+    """(v, omega, multipliers) minimising 1/2 (u - n)' diag(p) (u - n) with 0, 1 or 2 of the rows held
+    as equalities: n, n's P-projection on the line, or the two lines' intersection. The multipliers
+    lam solve P (u - n) = sum lam_j a_j; None when the rows are parallel (or a row is zero)."""
+    (p0, p1), (n0, n1) = p, n
+    if not rows:
+        return n0, n1, []
+    if len(rows) == 1:
+        a0, a1, c = rows[0]
+        q = a0 * a0 / p0 + a1 * a1 / p1
+        if not q > 0.0:
+            return None
+        lam = (c - a0 * n0 - a1 * n1) / q
+        return n0 + lam * a0 / p0, n1 + lam * a1 / p1, [lam]
+    (a0, a1, c), (e0, e1, f) = rows
+    det = a0 * e1 - a1 * e0
+    if abs(det) <= 1e-12 * math.hypot(a0, a1) * math.hypot(e0, e1):
+        return None
+    v, w = (c * e1 - f * a1) / det, (a0 * f - e0 * c) / det
+    r0, r1 = p0 * (v - n0), p1 * (w - n1)
+    return v, w, [(r0 * e1 - r1 * e0) / det, (a0 * r1 - a1 * r0) / det]
+
+
+def _holds(rows: list[Row], v: float, w: float) -> bool:
+    """Every row holds at (v, omega) to _ROW_TOL (1 + |c|); False for NaN."""
+    for a0, a1, c in rows:
+        if not a0 * v + a1 * w >= c - _ROW_TOL * (1.0 + abs(c)):
+            return False
+    return True
+
+
+def exact_qp(p: tuple[float, float], u_nom: tuple[float, float], rows: list[Row]) -> tuple[float, float] | None:
+    """Exact minimiser of 1/2 (u - u_nom)' diag(p) (u - u_nom) over the half-planes `rows` (qp_rows).
+
+    u = (v [m/s], omega [rad/s]); p > 0 the weights [1/(m/s)^2, 1/(rad/s)^2]. With two variables the
+    optimum has at most two independent active rows, so it is the cheapest of the candidates that
+    satisfy every row (to _ROW_TOL (1 + |c|)): u_nom, its P-projection on each row's line and each
+    pair's intersection (37 for eight rows). Returns it, or None when no candidate satisfies every
+    row, i.e. the QP is infeasible (or its input is not finite). Never raises.
+    """
+    best, best_cost = None, math.inf
+    sets = [[]] + [[r] for r in rows] + [[r, r2] for i, r in enumerate(rows) for r2 in rows[i + 1:]]
+    for active in sets:
+        pt = _face_point(active, p, u_nom)
+        if pt is None or not _holds(rows, pt[0], pt[1]):
+            continue
+        cost = p[0] * (pt[0] - u_nom[0]) ** 2 + p[1] * (pt[1] - u_nom[1]) ** 2
+        if cost < best_cost:
+            best, best_cost = (pt[0], pt[1]), cost
+    return best
+
+
+def certified_point(
+    p: tuple[float, float], u_nom: tuple[float, float], rows: list[Row], active: list[int]
+) -> tuple[float, float] | None:
+    """The exact optimum if `active` (indices into rows) is the optimal active set, else None.
+
+    The point of the face `active` closest to u_nom (P norm) is the optimum exactly when it satisfies
+    every row and its multipliers are >= 0 (the KKT conditions, sufficient for this convex QP)."""
+    if len(active) > 2:
+        return None
+    pt = _face_point([rows[j] for j in active], p, u_nom)
+    if pt is None or min(pt[2], default=0.0) < -_ROW_TOL or not _holds(rows, pt[0], pt[1]):
+        return None
+    return pt[0], pt[1]
 
 
 class PassThroughFilter:
@@ -138,6 +225,10 @@ class CBFFilter:
 
     Two problems share the structure: the hard QP (box + four barriers) and, used only when the
     hard one is infeasible, a relaxed QP with one slack per barrier weighted by slack_weight.
+    OSQP's hard answer is used only once checked: the active set its duals name must give a point that
+    passes the KKT conditions (certified_point), so the answer is the exact optimum. An unchecked or
+    unsolved one (iteration limit, inaccurate, infeasible) is replaced by exact_qp, which also decides
+    whether the relaxed QP is needed.
     """
 
     _INF = 1.0e20
@@ -182,46 +273,46 @@ class CBFFilter:
         soft = {**settings, "eps_abs": 1e-5, "eps_rel": 1e-5, "polishing": True, "max_iter": 20 * cbf.max_iter}
         self._soft.setup(Ps, np.zeros(6), As, self._soft_l, self._soft_u, **soft)
 
-    def _rows(self, meas: Measurement, u_leader: np.ndarray) -> tuple[list, list, tuple]:
-        """G (row-major, 8 numbers) and b (4) in plain floats: cheaper than numpy for 2x4."""
-        L, alpha, phi = meas
-        d = self.d
-        c, s = math.cos(phi), math.sin(phi)
-        g00, g01, g10, g11 = -c, -d * s, -s / L, d * c / L
-        ca, sa = math.cos(alpha), math.sin(alpha)
-        f00, f10 = ca, -sa / L  # f = [[cos a, 0], [-sin a / L, 1]]
-        vl, wl = float(u_leader[0]), float(u_leader[1])
-        fL = f00 * vl  # row L of f u_leader
-        fa = f10 * vl + wl  # row alpha of f u_leader
-        h = self.safe.barriers(L, phi)
-        k = self.safe.width_gain(L)
-        g1, g2, g3, g4 = self.gamma
-        # A g + Cbar: rows (g_L), (-g_L), (-g_a - [0,1] + k g_L), (g_a + [0,1] + k g_L);
-        # (A f - Cbar) u_l likewise.
-        G = [g00, g01, -g00, -g01, -g10 + k * g00, -g11 - 1.0 + k * g01, g10 + k * g00, g11 + 1.0 + k * g01]
-        b = [-g1 * h[0] - fL, -g2 * h[1] + fL, -g3 * h[2] + fa - wl - k * fL, -g4 * h[3] - fa + wl - k * fL]
-        return G, b, h
+    def _hard_solve(
+        self, G: list[float], b: list[float], nominal: tuple[float, float]
+    ) -> tuple[tuple[float, float] | None, tuple[bool, ...], str]:
+        """(u, active barriers, status) of the hard QP: the point of the active set OSQP's duals name
+        when OSQP says solved (accurate or not) and that point passes the KKT check, else exact_qp's
+        answer (u None: infeasible)."""
+        self._hard_Ax[1:5] = G[0::2]
+        self._hard_Ax[6:10] = G[1::2]
+        self._hard_l[2:] = b
+        self._hard.update(q=self._q, l=self._hard_l, Ax=self._hard_Ax)
+        res = self._hard.solve(raise_error=False)
+        rows = qp_rows(G, b, self._box)
+        if res.info.status_val in _SOLVED:
+            y = res.y.tolist()  # box rows 0-1 (> 0: upper bound active, < 0: lower), barriers 2-5 (< 0: active)
+            barriers = tuple(yj < -1e-9 for yj in y[2:])
+            active = [j for j in range(4) if barriers[j]]
+            active += [4 + 2 * i + (y[i] < 0.0) for i in range(2) if abs(y[i]) > 1e-9]  # qp_rows' box order
+            u = certified_point(self._w, nominal, rows, active)
+            if u is not None:
+                return u, barriers, res.info.status
+        u = exact_qp(self._w, nominal, rows)
+        tight = (False,) * 4 if u is None else tuple(
+            a0 * u[0] + a1 * u[1] - c <= _ROW_TOL * (1.0 + abs(c)) for a0, a1, c in rows[:4]
+        )
+        return u, tight, f"exact ({res.info.status})"
 
     def certify(self, nominal: np.ndarray, meas: Measurement, u_leader: np.ndarray) -> FilterResult:
-        """The box-feasible command closest to `nominal` that keeps the barriers invariant."""
+        """The box-feasible command closest to `nominal` that keeps the barriers invariant; never raises."""
         t0 = time.perf_counter()
         nv, nw = float(nominal[0]), float(nominal[1])
         if not _finite(nv, nw, *meas, float(u_leader[0]), float(u_leader[1])) or meas.L <= 0.0:
             return _stop(np.array([nv, nw]), self.safe.barriers(meas.L, meas.phi), "invalid_input")
-        G, b, h = self._rows(meas, u_leader)
-        Ax = self._hard_Ax
-        Ax[1:5] = G[0::2]
-        Ax[6:10] = G[1::2]
-        self._hard_l[2:] = b
+        G, b, h = constraint_rows(meas, u_leader, self.safe, self.gamma, self.d)
+        if not math.isfinite(sum(G) + sum(b)):  # finite input, yet overflowing rows (L near 0)
+            return _stop(np.array([nv, nw]), h, "invalid_input")
         wv, ww = self._w
         self._q[0], self._q[1] = -wv * nv, -ww * nw
-        self._hard.update(q=self._q, l=self._hard_l, Ax=Ax)
-        res = self._hard.solve(raise_error=False)
+        u, active, status = self._hard_solve(G, b, (nv, nw))
         slack = 0.0
-        if res.info.status_val in _SOLVED:
-            status = res.info.status
-            x, y = res.x, res.y[2:]
-        else:
+        if u is None:
             Axs = self._soft_Ax
             Axs[1:5] = G[0::2]
             Axs[6:10] = G[1::2]
@@ -231,15 +322,14 @@ class CBFFilter:
             res = self._soft.solve(raise_error=False)
             if res.info.status_val not in _SOLVED:
                 return _stop(np.array([nv, nw]), h, f"fallback_stop ({res.info.status})")
-            x, y = res.x, res.y[2:6]
+            u = float(res.x[0]), float(res.x[1])
+            if not _finite(*u):
+                return _stop(np.array([nv, nw]), h, "fallback_stop (non-finite solution)")
+            active = tuple(abs(float(y)) > 1e-9 for y in res.y[2:6])
             slack = max(0.0, float(max(res.x[2:])))
             status = f"relaxed ({res.info.status})"
-        v, w = float(x[0]), float(x[1])
-        if not (math.isfinite(v) and math.isfinite(w)):
-            return _stop(np.array([nv, nw]), h, "fallback_stop (non-finite solution)")
         vm, wm = self._box
-        v, w = min(max(v, -vm), vm), min(max(w, -wm), wm)
-        active = tuple(abs(float(yj)) > 1e-9 for yj in y)
+        v, w = min(max(u[0], -vm), vm), min(max(u[1], -wm), wm)
         return FilterResult(
             u=np.array([v, w]), u_nominal=np.array([nv, nw]), h=h, active=active,
             modified=abs(v - nv) > 1e-6 or abs(w - nw) > 1e-6, slack=slack, status=status,

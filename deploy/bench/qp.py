@@ -1,8 +1,10 @@
 """`fovguard bench qp`: cost of one CBF filter call, side by side with two common alternatives.
 
-All three solve the same QP on the same random states, interleaved call by call so that machine
+All four solve the same QP on the same random states, interleaved call by call so that machine
 noise hits them alike:
-- filter:        CBFFilter.certify (OSQP set up once, updated in place, warm started);
+- filter:        CBFFilter.certify (OSQP set up once, updated in place, warm started; its answer
+                 KKT-checked, exact_qp when the check fails);
+- exact:         exact_qp alone, the filter's last resort (37 candidate points in plain Python);
 - fresh_setup:   a new OSQP problem set up and solved each call (sparse matrices built per call);
 - rebuilt:       the QP written the way CBF code usually is: a cvxpy problem built each call and
                  solved with OSQP.
@@ -16,7 +18,7 @@ import time
 
 import numpy as np
 
-from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows
+from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows, exact_qp, qp_rows
 from agents.control.formation import FormationController
 from common.config import FovguardConfig
 
@@ -57,11 +59,20 @@ def run(args: argparse.Namespace) -> dict:
     P = np.diag([cfg.cbf.weight_v, cfg.cbf.weight_w])
     eps = dict(eps_abs=cfg.cbf.eps, eps_rel=cfg.cbf.eps, max_iter=cfg.cbf.max_iter, polishing=False)
     states = list(_states(args.calls, args.seed, cfg))
-    times: dict[str, list[float]] = {"filter": [], "fresh": [], "rebuilt": []}
-    sols: dict[str, list] = {"filter": [], "fresh": [], "rebuilt": []}
+    times: dict[str, list[float]] = {"filter": [], "exact": [], "fresh": [], "rebuilt": []}
+    sols: dict[str, list] = {"filter": [], "exact": [], "fresh": [], "rebuilt": []}
+    p, box = (cfg.cbf.weight_v, cfg.cbf.weight_w), (cfg.actuator.v_max_mps, cfg.actuator.w_max_rps)
+
+    def exact(m, u_l, nominal):
+        G, b, _ = constraint_rows(m, u_l, safe, gamma, d)
+        return exact_qp(p, (float(nominal[0]), float(nominal[1])), qp_rows(G, b, box))
+
+    def rows(m, u_l):
+        G, b, _ = constraint_rows(m, u_l, safe, gamma, d)
+        return np.reshape(G, (4, 2)), np.asarray(b)
 
     def fresh(m, u_l, nominal):
-        G, b, _ = constraint_rows(m, u_l, safe, gamma, d)
+        G, b = rows(m, u_l)
         prob = osqp.OSQP()
         A = sparse.csc_matrix(np.vstack([np.eye(2), G]))
         prob.setup(sparse.csc_matrix(P), -P @ nominal, A, np.r_[-ub, b], np.r_[ub, np.full(4, np.inf)],
@@ -69,13 +80,15 @@ def run(args: argparse.Namespace) -> dict:
         return prob.solve(raise_error=False).x
 
     def rebuilt(m, u_l, nominal):
-        G, b, _ = constraint_rows(m, u_l, safe, gamma, d)
+        G, b = rows(m, u_l)
         u = cp.Variable(2)
         qp = cp.Problem(cp.Minimize(0.5 * cp.quad_form(u - nominal, P)), [G @ u >= b, u >= -ub, u <= ub])
         qp.solve(solver=cp.OSQP, **eps)
         return u.value
 
-    variants = {"filter": lambda m, u_l, n: filt.certify(n, m, u_l).u, "fresh": fresh, "rebuilt": rebuilt}
+    variants = {
+        "filter": lambda m, u_l, n: filt.certify(n, m, u_l).u, "exact": exact, "fresh": fresh, "rebuilt": rebuilt,
+    }
     # Blocks of BLOCK calls per variant, interleaved: side by side in time, yet each variant runs
     # with its own code and data in cache, as it would in a control loop.
     for k in range(0, len(states), BLOCK):
@@ -87,14 +100,15 @@ def run(args: argparse.Namespace) -> dict:
                 sols[name].append(x)
     max_diff = max(
         float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-        for other in ("fresh", "rebuilt")
+        for other in ("exact", "fresh", "rebuilt")
         for a, b in zip(sols["filter"], sols[other])
         if b is not None
     )
-    f, fr, rb = (_stats(times[k]) for k in ("filter", "fresh", "rebuilt"))
+    f, ex, fr, rb = (_stats(times[k]) for k in ("filter", "exact", "fresh", "rebuilt"))
     return {
         "calls": args.calls,
         "filter_us": f,
+        "exact_qp_us": ex,
         "fresh_setup_us": fr,
         "rebuilt_us": rb,
         "speedup_vs_fresh": round(fr["median"] / f["median"], 2),
