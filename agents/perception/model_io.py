@@ -45,31 +45,41 @@ def check_settings(found: dict, expected: dict, what: str) -> None:
         if key not in found:
             raise ModelError(f"{what} has no setting {key!r}")
         a, b = found[key], expected[key]
-        same = math.isclose(float(a), float(b), rel_tol=1e-6, abs_tol=1e-9) if key in _FLOAT_KEYS else a == b
+        try:
+            same = math.isclose(float(a), float(b), rel_tol=1e-6, abs_tol=1e-9) if key in _FLOAT_KEYS else a == b
+        except (TypeError, ValueError):
+            raise ModelError(f"{what} has a setting {key}={a!r:.40} that is not a number") from None
         if not same:
             raise ModelError(f"{what} was made for {key}={a!r} but this run uses {key}={b!r}")
 
 
 def save_model(path: str | Path, model: BearingMLP, settings: dict, info: dict) -> None:
-    """Write a model file (parent directories are created)."""
+    """Write a model file atomically (parent directories are created): a failure leaves no partial file."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
     tmp = p.with_suffix(p.suffix + ".tmp")
-    torch.save({"format": FORMAT, "settings": dict(settings), "state_dict": state, "info": dict(info)}, tmp)
-    tmp.replace(p)
+    try:
+        torch.save({"format": FORMAT, "settings": dict(settings), "state_dict": state, "info": dict(info)}, tmp)
+        tmp.replace(p)
+    except BaseException:  # a full disk, --out a directory, Ctrl-C: no half-written file is left
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def read_model_file(path: str | Path) -> dict:
     """The raw contents of a model file; ModelError when missing or not a fovguard model."""
     p = Path(path)
+    if p.is_dir():
+        raise ModelError(f"model file {p} is a directory")
     if not p.is_file():
         raise ModelError(f"model file not found: {p} (train one with `fovguard train`)")
     try:
         blob = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many types for a corrupt or foreign file
         raise ModelError(f"{p} is not a readable model file: {type(err).__name__}") from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob:
+    if (not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob
+            or not all(isinstance(blob.get(key, {}), dict) for key in ("settings", "state_dict", "info"))):
         raise ModelError(f"{p} is not a fovguard model file (format {FORMAT})")
     return blob
 

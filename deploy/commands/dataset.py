@@ -10,6 +10,7 @@ import numpy as np
 from common.config import load_config
 from common.shards import SPLITS
 from deploy.cli import UsageError
+from deploy.errors import out_dir
 from sim.worlds import ENVS
 
 NAME = "dataset"
@@ -48,21 +49,19 @@ def write_preview(out: Path, meta: dict, cols: int = 8, rows: int = 4) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.dataset import generate
-
     if args.n < 1:
         raise UsageError(f"--n must be at least 1, got {args.n}")
     if args.seed < 0:
         raise UsageError(f"--seed must be non-negative, got {args.seed}")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a directory")
+    cfg = load_config(args.config)
+    out = out_dir(args.out)
     old = sorted(out.glob("shard-*.npz")) + [f for f in (out / "meta.json", out / "preview.png") if f.exists()]
     if old and not args.force:
         raise UsageError(f"{out} already holds a dataset ({len(old)} files); pass --force to replace it")
-    cfg = load_config(args.config)
+    from sim.dataset import generate  # pybullet, which prints its banner on import: after the checks
+
     for f in old:
         f.unlink()
     meta = generate(args.env, args.n, args.split, args.seed, out, cfg, workers=args.workers)

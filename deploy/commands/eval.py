@@ -9,6 +9,7 @@ from typing import get_args
 
 from common.config import MlpPrecision, load_config
 from deploy.cli import UsageError
+from deploy.errors import out_file
 
 NAME = "eval"
 HELP = "score a bearing model on a dataset (accuracy, within-one, bearing MAE, not-in-view P/R)"
@@ -42,12 +43,14 @@ def _print(title: str, r: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.perception.evaluate import evaluate, plot_by_distance, silhouette_bound
-
     if args.limit is not None and args.limit < 1:
         raise UsageError("--limit must be at least 1")
-    if args.plot is not None and not Path(args.plot).parent.is_dir():
-        raise UsageError(f"--plot: no directory {Path(args.plot).parent}")
+    if args.plot is not None:
+        out_file(args.plot, "--plot")
+        if not Path(args.plot).parent.is_dir():
+            raise UsageError(f"--plot: no directory {Path(args.plot).parent}")
+    from agents.perception.evaluate import evaluate, plot_by_distance, silhouette_bound  # torch: after the checks
+
     try:
         result = evaluate(args.model, args.data, precision=args.precision, limit=args.limit)
         if args.bound:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 from common.config import load_config
+from common.messages import MAX_ROBOTS
 from deploy.cli import UsageError
+from deploy.errors import out_dir
 from sim.kinematic import run_chain
 from sim.metrics import compute_metrics
 from sim.plots import plot_pairs
@@ -17,7 +18,7 @@ HELP = "run the kinematic chain (no rendering) through the stage schedule; write
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robots", type=int, default=3, help="robots in the chain, leader included (>= 2)")
+    p.add_argument("--robots", type=int, default=3, help=f"robots in the chain, leader included (2..{MAX_ROBOTS})")
     p.add_argument("--controller", choices=("cbf", "baseline"), default="cbf")
     p.add_argument("--compare", action="store_true", help="run both controllers and overlay them")
     p.add_argument("--config", help="TOML file overriding the paper's defaults")
@@ -29,8 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 2 <= args.robots <= 100:
-        raise UsageError(f"--robots must be in 2..100, got {args.robots}")
+    if not 2 <= args.robots <= MAX_ROBOTS:
+        raise UsageError(f"--robots must be in 2..{MAX_ROBOTS}, got {args.robots}")
     overrides = {
         key: val for key, val in (
             ("link.drop_prob", args.drop), ("link.latency_ms", args.latency_ms),
@@ -38,8 +39,7 @@ def run(args: argparse.Namespace) -> int:
         ) if val is not None
     }
     cfg = load_config(args.config, overrides)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args.out)
     kinds = ("cbf", "baseline") if args.compare else (args.controller,)
     runs, metrics = {}, {}
     for kind in kinds:

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from common.messages import MAX_ROBOTS
+from deploy.errors import UsageError
 from deploy.launch import RunFailed, add_config_arguments, launch
 
 NAME = "launch"
@@ -13,7 +15,7 @@ HELP = "run the simulator and N robot processes locally; write DIR/metrics.json,
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robots", type=int, default=3, help="chain length, leader included")
+    p.add_argument("--robots", type=int, default=3, help=f"chain length, leader included (2..{MAX_ROBOTS})")
     p.add_argument("--env", choices=("oval", "outdoor"), default="oval")
     p.add_argument("--controller", choices=("cbf", "baseline"), default="cbf")
     p.add_argument("--estimator", choices=("learned", "oracle"), default="learned")
@@ -31,6 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.robots > MAX_ROBOTS:
+        raise UsageError(f"--robots must be at most {MAX_ROBOTS} (the poses a Truth message holds), got {args.robots}")
     try:
         m = launch(args)
     except RunFailed as err:

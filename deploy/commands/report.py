@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from common.config import load_config
+from deploy.errors import out_dir
+
 NAME = "report"
 HELP = "run the paper's experiments through `fovguard launch` (lockstep) and write DIR/report.md with figures"
 
@@ -18,8 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.perception.model_io import load_model, settings_from_config
     from deploy.report import make_report
 
-    path = make_report(Path(args.out), Path(args.model), args.quick, args.reuse, args.config)
+    load_model(args.model, settings_from_config(load_config(args.config)))  # refused here, not by the first run
+    path = make_report(out_dir(args.out), Path(args.model), args.quick, args.reuse, args.config)
     print(f"wrote {path}")
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from common.messages import MAX_ROBOTS
 from deploy.launch import add_config_arguments, config_from_args, run_sim
 
 NAME = "sim"
@@ -11,7 +12,7 @@ HELP = "run the simulator process: publish camera frames, odometry and truth, ap
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robots", type=int, default=3)
+    p.add_argument("--robots", type=int, default=3, help=f"robots in the world, leader included (1..{MAX_ROBOTS})")
     p.add_argument("--env", choices=("oval", "outdoor"), default="oval")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the stage schedule)")
     p.add_argument("--lockstep", action="store_true", help="each camera tick waits for every robot's command")
@@ -22,8 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from deploy.cli import UsageError
 
-    if args.robots < 1:
-        raise UsageError("--robots must be at least 1")
+    if not 1 <= args.robots <= MAX_ROBOTS:
+        raise UsageError(f"--robots must be in 1..{MAX_ROBOTS}, got {args.robots}")
     cfg = config_from_args(args, {"runtime.clock": "lockstep"} if args.lockstep else None)
     duration = args.duration if args.duration is not None else cfg.scenario.duration_s
     if not duration > 0:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -14,6 +13,7 @@ from common.config import load_config
 from common.image import to_model_input
 from common.labels import BearingClasses
 from deploy.cli import UsageError
+from deploy.errors import out_dir
 from sim.worlds import ENVS
 
 NAME = "snapshot"
@@ -34,14 +34,13 @@ def _caption(img: np.ndarray, text: str) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.truth import frame_truth
-    from sim.world import World
-
     if args.robots < 2:
         raise UsageError(f"--robots must be at least 2 (a leader and a follower), got {args.robots}")
     cfg = load_config(args.config)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args.out)
+    from sim.truth import frame_truth  # pybullet, which prints its banner on import: after the checks
+    from sim.world import World
+
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
     cam = cfg.camera
     with World(args.env, cfg, args.robots) as world:

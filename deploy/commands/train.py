@@ -6,6 +6,7 @@ import argparse
 import json
 
 from deploy.cli import UsageError
+from deploy.errors import out_file
 
 NAME = "train"
 HELP = "train the bearing MLP on a dataset made with `fovguard dataset`"
@@ -26,14 +27,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.perception.train import TrainOptions, train
-
     if args.epochs < 1 or args.batch_size < 1 or args.threads < 1 or not args.lr > 0:
         raise UsageError("--epochs, --batch-size and --threads must be >= 1 and --lr > 0")
     if not args.label_sigma >= 0:
         raise UsageError("--label-sigma must be >= 0")
     if args.limit is not None and args.limit < 2:
         raise UsageError("--limit must be at least 2")
+    out_file(args.out)  # before minutes of training, not at the first checkpoint
+    from agents.perception.train import TrainOptions, train  # torch: after the checks
+
     opts = TrainOptions(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
                         threads=args.threads, limit=args.limit, init=args.init,
                         label_sigma=args.label_sigma)
