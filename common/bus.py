@@ -28,12 +28,15 @@ import sys
 import threading
 import time
 from collections import Counter
-from typing import Callable, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
 import zenoh
 
 from common.config import BusConfig, ConfigError
 from common.messages import DecodeError, Message
+
+if TYPE_CHECKING:
+    from common.security import SessionSecurity
 
 PREFIX = "fovguard"
 
@@ -103,8 +106,10 @@ class Keys:
         return f"{self.root}/alive/**"
 
 
-def session_config(cfg: BusConfig, role: Literal["hub", "node"]) -> zenoh.Config:
-    """zenoh.Config for a process of the given role (see the module docstring)."""
+def session_config(cfg: BusConfig, role: Literal["hub", "node"],
+                   security: SessionSecurity | None = None) -> zenoh.Config:
+    """zenoh.Config for a process of the given role (see the module docstring); with `security`, TLS
+    links only (a tcp/ endpoint is taken as tls/ on the same address), mutual TLS and its access control."""
     listen = list(cfg.listen)
     connect = list(cfg.connect)
     if cfg.mode == "client":
@@ -120,6 +125,8 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"]) -> zenoh.Config
         m = _ENDPOINT.match(e)
         if m is None or int(e.rsplit(":", 1)[1].split("?")[0].split("#")[0]) > 65535:
             raise ConfigError(f"bus: bad endpoint {e!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/10.0.0.1:7447")
+    if security is not None:
+        listen, connect = _tls_endpoints(listen), _tls_endpoints(connect)
     lease = cfg.lease_ms
     z = zenoh.Config()
     try:
@@ -135,15 +142,35 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"]) -> zenoh.Config
                        json.dumps({"wait_before_drop": 1000, "max_wait_before_drop_fragments": 5000}))
     except zenoh.ZError as err:
         raise ConfigError(f"bus: bad endpoint in listen={listen} connect={connect}: {err}") from None
+    if security is not None:  # a client's every link goes to its router: the hub, or the router of client mode
+        entries = security.config_entries(json.loads(z.get_json("mode")), "router" if cfg.mode == "client" else "sim")
+        for path, value in entries.items():
+            try:
+                z.insert_json5(path, value)
+            except zenoh.ZError as err:
+                reason = str(err).splitlines()[0][:160]
+                raise ConfigError(f"bus: zenoh refused the security setting {path}: {reason}") from None
     return z
 
 
-def open_session(cfg: BusConfig, role: Literal["hub", "node"], timeout_s: float = 30.0) -> zenoh.Session:
+def _tls_endpoints(endpoints: list[str]) -> list[str]:
+    """A secure session's endpoints: tcp/ becomes tls/ (TLS runs over TCP); any other plain link is refused."""
+    out = []
+    for e in endpoints:
+        proto, _, rest = e.partition("/")
+        if proto not in ("tcp", "tls"):
+            raise ConfigError(f"bus: endpoint {e!r}: a secure session uses tls/HOST:PORT only (or --insecure)")
+        out.append(f"tls/{rest}")
+    return out
+
+
+def open_session(cfg: BusConfig, role: Literal["hub", "node"], timeout_s: float = 30.0,
+                 security: SessionSecurity | None = None) -> zenoh.Session:
     """Open a session; a client retries until its router answers or timeout_s passes."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return zenoh.open(session_config(cfg, role))
+            return zenoh.open(session_config(cfg, role, security))
         except zenoh.ZError as err:
             if cfg.mode != "client" or time.monotonic() > deadline:
                 raise ConfigError(f"bus: cannot open a {cfg.mode} session ({str(err).splitlines()[0][:160]})") from None
@@ -153,11 +180,12 @@ def open_session(cfg: BusConfig, role: Literal["hub", "node"], timeout_s: float 
 class Bus:
     """One process's Zenoh session with typed publish/subscribe and payload counters."""
 
-    def __init__(self, cfg: BusConfig, role: Literal["hub", "node"], name: str, timeout_s: float = 30.0) -> None:
+    def __init__(self, cfg: BusConfig, role: Literal["hub", "node"], name: str, timeout_s: float = 30.0,
+                 security: SessionSecurity | None = None) -> None:
         self.cfg = cfg
         self.keys = Keys(cfg.run)
         self.name = name
-        self.session = open_session(cfg, role, timeout_s)
+        self.session = open_session(cfg, role, timeout_s, security)
         self.rejected: Counter[str] = Counter()
         self.handler_errors = 0
         self._lock = threading.Lock()

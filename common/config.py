@@ -268,6 +268,26 @@ class RuntimeConfig(_Model):
     )
 
 
+class SecurityConfig(_Model):
+    """Mutual TLS and access control of the distributed runtime (common/security.py, docs/security.md).
+
+    A process starts with the identity of its role in `keys` (made by `fovguard keys`), or without
+    any security only when `insecure` is set; `fovguard launch` makes a throwaway set when neither is given.
+    """
+
+    keys: str | None = Field(None, min_length=1, description="directory of ca.crt and <role>.crt/.key")
+    insecure: bool = Field(False, description="plain TCP, no identities, no access control")
+    truth_to_robots: bool = Field(
+        False, description="the simulator lets robots read ground truth (oracle estimators only)"
+    )
+
+    @model_validator(mode="after")
+    def _one_choice(self) -> "SecurityConfig":
+        if self.insecure and self.keys is not None:
+            raise ValueError("keys and insecure exclude each other")
+        return self
+
+
 class FovguardConfig(_Model):
     camera: CameraConfig = CameraConfig()
     controller: ControllerConfig = ControllerConfig()
@@ -280,6 +300,7 @@ class FovguardConfig(_Model):
     sim: SimConfig = SimConfig()
     bus: BusConfig = BusConfig()
     runtime: RuntimeConfig = RuntimeConfig()
+    security: SecurityConfig = SecurityConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> "FovguardConfig":

@@ -27,10 +27,11 @@ from typing import Callable
 
 import numpy as np
 
-from common.bus import Bus
+from common.bus import Bus, Keys
 from common.config import ConfigError, FovguardConfig, load_config
 from common.geometry import Pose, pair_state
 from common.messages import Diag, Stats, Truth
+from common.security import SessionSecurity, Topology, session_security
 from deploy.cpu_latency import realtime_cpu_latency
 from deploy.errors import UsageError
 
@@ -56,6 +57,10 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", default=_env_list("FOVGUARD_CONNECT"), metavar="ENDPOINT",
                    help="e.g. tcp/10.0.0.1:7447 (repeatable; env FOVGUARD_CONNECT, comma-separated)")
     p.add_argument("--rerun", metavar="URL_OR_RRD", help="stream to a Rerun viewer (rerun+http://...) or save to a .rrd")
+    p.add_argument("--keys", default=env("FOVGUARD_KEYS"), metavar="DIR",
+                   help="identities made by `fovguard keys`: mutual TLS and access control (env FOVGUARD_KEYS)")
+    p.add_argument("--insecure", action="store_true",
+                   help="plain TCP without identities or access control: anyone reaching an endpoint may publish")
 
 
 def _env_list(name: str) -> list[str]:
@@ -88,7 +93,22 @@ def config_from_args(args: argparse.Namespace, extra: dict | None = None) -> Fov
         overrides["bus.listen"] = list(args.listen)
     if args.connect:
         overrides["bus.connect"] = list(args.connect)
+    if args.keys:
+        overrides["security.keys"] = args.keys
+    if args.insecure:
+        overrides["security.insecure"] = True
     return load_config(args.config, overrides)
+
+
+def bus_security(cfg: FovguardConfig, topology: Topology, prog: str) -> SessionSecurity | None:
+    """The process's TLS identity and access control from cfg.security; None (one warning line) when insecure."""
+    sec = cfg.security
+    if sec.insecure:
+        print(f"{prog}: WARNING: insecure: plain TCP, no identities, no access control", file=sys.stderr)
+        return None
+    if sec.keys is None:
+        raise ConfigError("security: no keys: give --keys DIR (made by `fovguard keys`) or --insecure")
+    return session_security(sec.keys, Keys(cfg.bus.run), topology)
 
 
 def stop_on_signals() -> threading.Event:
@@ -110,12 +130,14 @@ def freeze_startup_objects() -> None:
 
 def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun: str | None, seed: int) -> int:
     """The simulator process: wait for the robots, run the mission, announce 'done'."""
+    topology = Topology("sim", robots, truth_for_robots=cfg.security.truth_to_robots)
+    security = bus_security(cfg, topology, "fovguard sim")
     from deploy.recording import Recorder
     from sim.node import SimNode, percentiles
 
     stop = stop_on_signals()
     with (realtime_cpu_latency(cfg.runtime, "fovguard sim"),
-          Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s) as bus):
+          Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s, security=security) as bus):
         node = SimNode(cfg, env, robots, bus, duration_s, Recorder(cfg.bus.run, rerun), seed=seed)
         freeze_startup_objects()
         bus.announce()
@@ -136,6 +158,12 @@ def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun
 def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: str, estimator: str,
               model: str | None, rerun: str | None) -> int:
     """One robot process until the simulator's clock says 'done' (or SIGINT/SIGTERM)."""
+    oracle = estimator == "oracle" and leader is not None
+    if oracle and not (cfg.security.insecure or cfg.security.truth_to_robots):
+        raise ConfigError("security: --estimator oracle reads ground truth: give every process "
+                          "--set security.truth_to_robots=true")
+    topology = Topology("robot", robot=robot, leader=leader, truth_for_robots=oracle)
+    security = bus_security(cfg, topology, f"fovguard agent {robot}")
     from agents.node import AgentNode
     from deploy.recording import Recorder
     from sim.scenario import OvalRoute
@@ -143,7 +171,7 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
     stop = stop_on_signals()
     route = OvalRoute(cfg.scenario.route_straight_m, cfg.scenario.route_radius_m)
     with (realtime_cpu_latency(cfg.runtime, f"fovguard agent {robot}"),
-          Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s) as bus):
+          Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s, security=security) as bus):
         try:
             node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun))
         except (ValueError, OSError) as err:  # a model file that is missing, unreadable or not a model
@@ -299,6 +327,10 @@ class Launcher:
             cmd += ["--config", a.config]
         for item in a.set:
             cmd += ["--set", item]
+        sec = self.cfg.security
+        cmd += ["--insecure"] if sec.insecure else ["--keys", str(sec.keys)]
+        if sec.truth_to_robots:
+            cmd += ["--set", "security.truth_to_robots=true"]
         return cmd
 
     def spawn(self, name: str, argv: list[str]) -> subprocess.Popen:
@@ -409,16 +441,25 @@ def launch(args: argparse.Namespace) -> dict:
         extra["link.jitter_ms"] = args.jitter_ms
     if args.lockstep:
         extra["runtime.clock"] = "lockstep"
+    if args.estimator == "oracle":
+        extra["security.truth_to_robots"] = True
     args.run = run
     cfg = config_from_args(args, extra)
     if args.duration is None:
         args.duration = cfg.scenario.duration_s
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if not cfg.security.insecure and cfg.security.keys is None:  # a throwaway set for this run
+        from deploy.keys import make_keys
+
+        make_keys(out / "keys", args.robots, force=True)
+        cfg = cfg.model_copy(update={"security": cfg.security.model_copy(update={"keys": str(out / "keys")})})
+    security = bus_security(cfg, Topology("launcher", args.robots), "fovguard launch")
     endpoint = f"tcp/127.0.0.1:{port}"
     stop = stop_on_signals()
     launcher = Launcher(cfg, args, out)
-    bus = Bus(cfg.bus.model_copy(update={"listen": (), "connect": (endpoint,)}), "node", "launcher")
+    bus = Bus(cfg.bus.model_copy(update={"listen": (), "connect": (endpoint,)}), "node", "launcher",
+              security=security)
     record = RunRecord(bus, args.robots)
     ok = False
     try:

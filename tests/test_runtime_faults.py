@@ -43,7 +43,7 @@ def _launch(tmp_path: Path, run: str, port: int, duration: float, rrd: bool = Fa
     cfg.write_text(SHORT)
     cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--controller", "cbf", "--estimator", "oracle",
            "--duration", str(duration), "--lockstep", "--config", str(cfg), "--run", run, "--port", str(port),
-           *([] if rrd else ["--no-rrd"]), "--out", str(tmp_path / "out")]
+           *([] if rrd else ["--no-rrd"]), "--insecure", "--out", str(tmp_path / "out")]  # the injector has no key
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -178,7 +178,7 @@ def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
     cfg.write_text(SHORT)
     proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "oracle",
                              "--duration", "600", "--config", str(cfg), "--run", run, "--port", str(port),
-                             "--no-rrd", "--out", str(tmp_path / "out")], stdout=subprocess.PIPE,
+                             "--no-rrd", "--insecure", "--out", str(tmp_path / "out")], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "watcher", timeout_s=30)
     try:

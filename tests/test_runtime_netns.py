@@ -71,7 +71,7 @@ def hosts():
 
 def test_chain_across_network_namespaces(hosts):
     run = f"netns{os.getpid()}"
-    common = ["--run", run, "--lockstep", "--set", "camera.width_px=160", "--set", "camera.height_px=120",
+    common = ["--run", run, "--lockstep", "--insecure", "--set", "camera.width_px=160", "--set", "camera.height_px=120",
               "--set", "link.drop_prob=0.1", "--set", "link.latency_ms=50"]
     py = [sys.executable, "-m", "deploy.cli"]
     hub = f"tcp/{SIM_IP}:7447"
