@@ -1,18 +1,34 @@
-# Three-robot chain over a Zenoh router: `docker compose up` (or docker-compose up).
+# Three-robot chain over a Zenoh router: `docker compose up` (or docker-compose / podman-compose up).
 # Every fovguard process is a Zenoh client of the router (FOVGUARD_MODE / FOVGUARD_CONNECT);
-# the bearing model is prepared once on the shared `models` volume by the `model` service.
+# the bearing model is prepared once on the shared `models` volume by the `model` service, and
+# the Rerun parts land on the `runs` volume (under /runs/compose).
+#
+# Variables (defaults after `:-`); an air-gapped site points the images at its own registry:
+#   FOVGUARD_IMAGE, FOVGUARD_ZENOH_IMAGE    the project's image and the router's
+#   FOVGUARD_BASE_IMAGE, FOVGUARD_TORCH_INDEX_URL, FOVGUARD_TORCH_FIND_LINKS   build arguments
+#                                           (deploy/Dockerfile; an empty index URL: pip's own config)
+#   FOVGUARD_ROUTER_PORT                    host port of the router ([address:]port)
+#   FOVGUARD_DATASET_N, FOVGUARD_TRAIN_EPOCHS   the model service's dataset size and epochs
+#   FOVGUARD_DURATION, FOVGUARD_CLOCK       simulated seconds (70: the stage schedule), realtime|lockstep
+#   FOVGUARD_RUNS                           the runs volume, or a host folder (./runs) to bind instead
+x-build: &build
+  context: .
+  dockerfile: deploy/Dockerfile
+  args:
+    BASE_IMAGE: ${FOVGUARD_BASE_IMAGE:-python:3.11-slim}
+    TORCH_INDEX_URL: ${FOVGUARD_TORCH_INDEX_URL-https://download.pytorch.org/whl/cpu}
+    TORCH_FIND_LINKS: ${FOVGUARD_TORCH_FIND_LINKS:-}
+
 x-fovguard: &fovguard
-  image: fovguard:latest
-  build:
-    context: .
-    dockerfile: deploy/Dockerfile
+  image: ${FOVGUARD_IMAGE:-fovguard:latest}
+  build: *build
   environment: &env
     FOVGUARD_MODE: client
     FOVGUARD_CONNECT: tcp/router:7447
     FOVGUARD_RUN: compose
   volumes:
     - models:/models
-    - ./runs:/runs
+    - ${FOVGUARD_RUNS:-runs}:/runs
   depends_on:
     router:
       condition: service_started
@@ -21,45 +37,49 @@ x-fovguard: &fovguard
 
 services:
   router:
-    image: eclipse/zenoh:1.10.0
+    image: ${FOVGUARD_ZENOH_IMAGE:-eclipse/zenoh:1.10.0}
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
     ports:
-      - "7447:7447"
+      - "${FOVGUARD_ROUTER_PORT:-7447}:7447"
 
   model:
-    image: fovguard:latest
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
+    image: ${FOVGUARD_IMAGE:-fovguard:latest}
+    build: *build
     entrypoint: ["sh", "-c"]
     command:
       - >-
-        test -s /models/oval.pt ||
-        (fovguard dataset --env oval --n 28000 --split train --out /models/data/oval-train &&
-        fovguard train --data /models/data/oval-train --out /models/oval.pt)
+        if test -s /models/oval.pt; then echo "model: reusing /models/oval.pt"; else
+        echo "model: training /models/oval.pt" &&
+        fovguard dataset --env oval --n ${FOVGUARD_DATASET_N:-28000} --split train --force --out /models/data/oval-train &&
+        fovguard train --data /models/data/oval-train --epochs ${FOVGUARD_TRAIN_EPOCHS:-10} --out /models/oval.pt; fi
     volumes:
       - models:/models
     restart: "no"
 
   sim:
     <<: *fovguard
-    command: ["sim", "--robots", "3", "--env", "oval", "--rerun", "/runs/compose/sim.rrd"]
+    command: ["sim", "--robots", "3", "--env", "oval", "--duration", "${FOVGUARD_DURATION:-70}",
+              "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--rerun", "/runs/compose/sim.rrd"]
 
   robot0:
     <<: *fovguard
-    command: ["agent", "--id", "0", "--rerun", "/runs/compose/robot_0.rrd"]
+    command: ["agent", "--id", "0", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
+              "--rerun", "/runs/compose/robot_0.rrd"]
 
   robot1:
     <<: *fovguard
     command: ["agent", "--id", "1", "--leader", "0", "--controller", "cbf", "--estimator", "learned",
-              "--model", "/models/oval.pt", "--rerun", "/runs/compose/robot_1.rrd"]
+              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
+              "--rerun", "/runs/compose/robot_1.rrd"]
 
   robot2:
     <<: *fovguard
     command: ["agent", "--id", "2", "--leader", "1", "--controller", "cbf", "--estimator", "learned",
-              "--model", "/models/oval.pt", "--rerun", "/runs/compose/robot_2.rrd"]
+              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
+              "--rerun", "/runs/compose/robot_2.rrd"]
 
 volumes:
   models: {}
+  runs: {}
