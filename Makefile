@@ -55,6 +55,14 @@ kinematic: $(STAMP)
 	$(BIN)/fovguard kinematic --robots 3 --compare --out runs/kinematic
 	@echo "outputs: runs/kinematic/metrics.json and runs/kinematic/pairs.png"
 
+# docker-compose.yml itself, in containers: podman + podman-compose (installed when missing), a
+# local Debian base image when python:3.11-slim cannot be pulled, the project's image, a router
+# stand-in when eclipse/zenoh cannot be pulled; a quick model, then the chain, twice. About 2 min
+# with the images cached, 6 from nothing. Outputs and logs: runs/compose-test/.
+.PHONY: compose-test
+compose-test: $(STAMP)
+	BIN=$(BIN) deploy/compose_test.sh
+
 bench: $(STAMP)
 	$(BIN)/fovguard bench qp
 

@@ -16,12 +16,14 @@ ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
 
 
-def _compose_config() -> dict:
-    """The resolved compose file (validated by docker-compose), as a dict."""
+def _compose_config(**env: str) -> dict:
+    """The resolved compose file (validated by docker-compose), as a dict; env: compose variables."""
     exe = shutil.which("docker-compose")
     if exe is None:
         pytest.skip("docker-compose is not installed (Debian package docker-compose; `make system-deps`)")
-    res = subprocess.run([exe, "-f", str(COMPOSE), "config"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("FOVGUARD_")}
+    res = subprocess.run([exe, "-f", str(COMPOSE), "config"], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                         env={**clean, **env})
     assert res.returncode == 0, res.stderr
     # docker-compose itself depends on PyYAML, so the system python that runs it can parse its output.
     head = Path(exe).read_text(errors="replace").splitlines()[0]
@@ -45,6 +47,39 @@ def test_compose_file_validates_and_has_the_chain():
     assert (ROOT / s["sim"]["build"]["dockerfile"]).exists()
     res = subprocess.run(["sh", "-n", "-c", s["model"]["command"][0]], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr  # the one-shot model service's shell command parses
+    # today's defaults behind the variables
+    assert s["sim"]["image"] == s["model"]["image"] == "fovguard:latest"
+    assert s["sim"]["build"]["args"]["BASE_IMAGE"] == "python:3.11-slim"
+    assert s["sim"]["build"]["args"]["TORCH_INDEX_URL"] == "https://download.pytorch.org/whl/cpu"
+    assert "--n 28000" in s["model"]["command"][0] and "--epochs 10" in s["model"]["command"][0]
+    assert s["sim"]["command"][s["sim"]["command"].index("--duration") + 1] == "70"  # the stage schedule
+    assert "runs" in cfg["volumes"] and "models" in cfg["volumes"]
+
+
+def test_compose_variables_point_images_elsewhere_and_shorten_the_run():
+    """What an air-gapped site and `make compose-test` set: image names, build args, a quick run."""
+    s = _compose_config(FOVGUARD_IMAGE="registry.example/fovguard:1", FOVGUARD_ZENOH_IMAGE="registry.example/zenoh:1.10.0",
+                        FOVGUARD_BASE_IMAGE="registry.example/python:3.11-slim", FOVGUARD_TORCH_INDEX_URL="",
+                        FOVGUARD_DATASET_N="400", FOVGUARD_TRAIN_EPOCHS="1", FOVGUARD_DURATION="5",
+                        FOVGUARD_CLOCK="lockstep", FOVGUARD_ROUTER_PORT="127.0.0.1:17447")["services"]
+    assert s["router"]["image"] == "registry.example/zenoh:1.10.0"
+    for name in ("model", "sim", "robot0", "robot1", "robot2"):
+        assert s[name]["image"] == "registry.example/fovguard:1"
+        assert s[name]["build"]["args"]["BASE_IMAGE"] == "registry.example/python:3.11-slim"
+        assert s[name]["build"]["args"]["TORCH_INDEX_URL"] == ""  # pip's own configuration decides
+    assert "--n 400" in s["model"]["command"][0] and "--epochs 1" in s["model"]["command"][0]
+    assert s["sim"]["command"][s["sim"]["command"].index("--duration") + 1] == "5"
+    for name in ("sim", "robot0", "robot1", "robot2"):
+        assert "runtime.clock=lockstep" in s[name]["command"]
+    port = s["router"]["ports"][0]
+    assert "17447" in str(port) and "127.0.0.1" in str(port)
+
+
+def test_dockerfile_hides_no_failure_and_runs_as_a_user():
+    text = (ROOT / "deploy" / "Dockerfile").read_text()
+    assert "|| true" not in text and "; true" not in text
+    assert "ARG BASE_IMAGE=python:3.11-slim" in text and "ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu" in text
+    assert [ln for ln in text.splitlines() if ln.startswith("USER ")][-1] == "USER fovguard"  # the final stage's user
 
 
 def _port():
