@@ -12,6 +12,11 @@
    under the CPU latency request the run's processes make (deploy.cpu_latency; its status is
    in cpu_latency), and again without it (`bus_over_raw_without_cpu_latency_request`): CPUs
    that stay awake make raw Zenoh about three times faster, the bus's decode less so.
+3. security: the same run with mutual TLS and access control (the default) and with --insecure,
+   alternated (insecure, secure, secure, insecure, ... over --pairs), the medians of each side's e2e
+   p50 and p99 and their ratios (goals: p50 <= 1.10, p99 <= 1.20), and session_setup_ms: opening a
+   hub and a robot session until the first sample arrives, median of five, with TLS and with TCP.
+   The reported run above is the last secure one.
 """
 
 from __future__ import annotations
@@ -26,10 +31,12 @@ import time
 import numpy as np
 import zenoh
 
-from common.bus import Bus
+from common.bus import Bus, Keys
 from common.config import BusConfig
 from common.messages import Camera
+from common.security import Topology, session_security
 from deploy.cpu_latency import realtime_cpu_latency
+from deploy.keys import make_keys
 
 FOLLOWER_TIMINGS = ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms", "estimate_p99_ms",
                     "estimate_mlp_p50_ms", "estimate_tracker_p50_ms", "estimate_depth_p50_ms")
@@ -42,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", choices=("learned", "oracle"), default="oracle")
     p.add_argument("--model", help="bearing MLP file for --estimator learned")
     p.add_argument("--samples", type=int, default=400, help="messages per side for bus_over_raw")
+    p.add_argument("--pairs", type=int, default=2, help="secure/insecure run pairs, alternated (default 2)")
     p.add_argument("--config", help="TOML configuration file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
 
@@ -96,7 +104,37 @@ def bus_vs_raw(payload: Camera, samples: int) -> dict:
         tx.close()
 
 
-def run(args: argparse.Namespace) -> dict:
+def session_setup_ms(secure: bool, reps: int = 5) -> dict:
+    """Medians [ms] of opening a hub session, then a robot's session (with TLS and access control, or plain
+    TCP), then until a sample of the hub's reaches the robot; keys are loaded and checked inside the spans."""
+    parts: dict[str, list[float]] = {"hub_open": [], "robot_open": [], "first_sample": [], "total": []}
+    with tempfile.TemporaryDirectory(prefix="fovguard-bench-setup-") as d:
+        if secure:
+            make_keys(d, 1)
+        for _ in range(reps):
+            cfg = BusConfig(hub=f"tcp/127.0.0.1:{_free_port()}", run="benchsetup")
+            keys = Keys(cfg.run)
+            t0 = time.perf_counter()
+            hub = Bus(cfg, "hub", "sim", security=session_security(d, keys, Topology("sim", 1)) if secure else None)
+            t1 = time.perf_counter()
+            node = Bus(cfg, "node", "robot/0",
+                       security=session_security(d, keys, Topology("robot", robot=0)) if secure else None)
+            t2 = time.perf_counter()
+            got = threading.Event()
+            node.subscribe_raw(keys.clock(), lambda *_: got.set())
+            while not got.is_set() and time.perf_counter() - t2 < 10.0:
+                hub.put_raw(keys.clock(), b"x")
+                got.wait(0.002)
+            t3 = time.perf_counter() if got.is_set() else float("nan")
+            for name, ms in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t0)):
+                parts[name].append(1e3 * ms)
+            node.close()
+            hub.close()
+    return {name: round(statistics.median(v), 2) for name, v in parts.items()}
+
+
+def _launch(args: argparse.Namespace, secure: bool) -> tuple[dict, argparse.Namespace]:
+    """One real-time run: its metrics and its launch arguments."""
     from deploy.commands.launch import add_arguments as launch_arguments
     from deploy.launch import launch
 
@@ -104,7 +142,7 @@ def run(args: argparse.Namespace) -> dict:
         p = argparse.ArgumentParser()
         launch_arguments(p)
         argv = ["--robots", str(args.robots), "--duration", str(args.duration), "--estimator", args.estimator,
-                "--no-rrd", "--out", out]
+                "--no-rrd", "--out", out, *([] if secure else ["--insecure"])]
         if args.model:
             argv += ["--model", args.model]
         if args.config:
@@ -112,8 +150,42 @@ def run(args: argparse.Namespace) -> dict:
         for item in args.set:
             argv += ["--set", item]
         largs = p.parse_args(argv)
-        m = launch(largs)
+        return launch(largs), largs
+
+
+def _security_cost(runs: dict[bool, list[dict]]) -> dict:
+    """Medians of each side's e2e p50 and p99 and the secure / insecure ratios."""
+    side = {}
+    for secure, ms in runs.items():
+        p50 = [m["e2e_ms"]["p50"] for m in ms if m["e2e_ms"]["p50"] is not None]
+        p99 = [m["e2e_ms"]["p99"] for m in ms if m["e2e_ms"]["p99"] is not None]
+        side["secure" if secure else "insecure"] = {
+            "e2e_p50_ms": statistics.median(p50) if p50 else None,
+            "e2e_p99_ms": statistics.median(p99) if p99 else None, "runs": [m["e2e_ms"] for m in ms],
+            "fov_violation_steps": [[p["fov_violation_steps"] for p in m["pairs"]] for m in ms]}
+    out = dict(side)
+    for q in ("p50", "p99"):
+        a, b = side["secure"][f"e2e_{q}_ms"], side["insecure"][f"e2e_{q}_ms"]
+        out[f"e2e_{q}_ratio"] = a / b if a and b else None
+    out["session_setup_ms"] = {"tls": session_setup_ms(True), "tcp": session_setup_ms(False)}
+    out["goals"] = {"e2e_p50_ratio_max": 1.10, "e2e_p99_ratio_max": 1.20}
+    return out
+
+
+def run(args: argparse.Namespace) -> dict:
+    from deploy.cli import UsageError
     from deploy.launch import config_from_args
+
+    if args.pairs < 1:
+        raise UsageError(f"--pairs must be at least 1, got {args.pairs}")
+    runs: dict[bool, list[dict]] = {False: [], True: []}
+    for k in range(args.pairs):  # insecure, secure, secure, insecure, ...: a drift of the machine hits both
+        for secure in ((False, True) if k % 2 == 0 else (True, False)):
+            m, largs = _launch(args, secure)
+            runs[secure].append(m)
+            if secure:
+                reported, rargs = m, largs
+    m, largs = reported, rargs
 
     cfg = config_from_args(largs)
     cam = cfg.camera
@@ -139,6 +211,7 @@ def run(args: argparse.Namespace) -> dict:
         "followers_ms": {name: {k: round(c[k], 2) for k in FOLLOWER_TIMINGS if k in c}
                          for name, c in sorted(m["counters"].items()) if name.startswith("robot/") and name != "robot/0"},
         "completed": m["completed"],
+        "security": _security_cost(runs),
         "cpu_latency": {"requested_us": cfg.runtime.cpu_latency_us, "status": cpu_latency},
         "goals": {"e2e_p50_ms": 15.0, "e2e_p99_ms": 40.0, "skipped_frames": 0, "realtime_factor_min": 0.98,
                   "bus_over_raw_max": 1.2},
