@@ -58,7 +58,8 @@ class Identity:
 
 def load_identity(keys_dir: str | Path, role: str) -> Identity:
     """The CA certificate, certificate and key of `role` in keys_dir, checked: the files are there and
-    readable, the certificate names the role and was issued by the CA. ConfigError (one line) otherwise."""
+    readable, the key by its owner only, the certificate names the role, was issued by the CA and
+    matches the key. ConfigError (one line) otherwise."""
     from cryptography import x509
     from cryptography.exceptions import InvalidSignature
     from cryptography.hazmat.primitives.serialization import load_pem_private_key
@@ -76,6 +77,8 @@ def load_identity(keys_dir: str | Path, role: str) -> Identity:
         raise ConfigError(f"security: {err.filename} is missing (the keys of role {role!r})") from None
     except (OSError, ValueError, TypeError) as err:
         raise ConfigError(f"security: cannot read the keys of role {role!r} in {d}: {err}") from None
+    if ident.key.stat().st_mode & 0o077:
+        raise ConfigError(f"security: {ident.key} may be read by other users (chmod 600 it)")
     names = [a.value for a in cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)]
     if names != [role]:
         raise ConfigError(f"security: {ident.cert} names {names}, expected common name {role!r}")

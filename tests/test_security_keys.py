@@ -124,6 +124,9 @@ def test_a_bad_keys_directory_is_refused_in_one_line(keys, tmp_path):
     shutil.copy(d / "robot-2.crt", d / "robot-1.crt")  # another role's certificate under robot 1's name
     with pytest.raises(ConfigError, match="expected common name 'robot-1'"):
         load_identity(d, "robot-1")
+    (d / "robot-0.key").chmod(0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        load_identity(d, "robot-0")
     (d / "sim.key").write_text("not a key")
     with pytest.raises(ConfigError, match="cannot read"):
         load_identity(d, "sim")
@@ -282,3 +285,21 @@ def test_insecure_is_said_in_one_warning_line(tmp_path):
     warnings = [ln for ln in res.stderr.splitlines() if "WARNING" in ln]
     assert res.returncode == 0, res.stderr[-1500:]
     assert warnings == ["fovguard sim: WARNING: insecure: plain TCP, no identities, no access control"]
+
+
+@pytest.mark.parametrize("secure", [True, False])
+def test_launch_is_secure_without_extra_steps_and_insecure_only_when_asked(secure, tmp_path):
+    out = tmp_path / "out"
+    res = _cli("launch", "--robots", 2, "--estimator", "oracle", "--lockstep", "--duration", 1, "--no-rrd",
+               "--set", "camera.width_px=160", "--set", "camera.height_px=120", *([] if secure else ["--insecure"]),
+               "--out", out)
+    assert res.returncode == 0, res.stderr[-1500:]
+    assert json.loads(res.stdout.strip().splitlines()[-1])["completed"]
+    logs = "".join(p.read_text() for p in (out / "logs").glob("*.log"))
+    warned = [ln for ln in (res.stderr + logs).splitlines() if "WARNING: insecure" in ln]
+    if secure:  # a throwaway set in the run folder, the key of every process 0600, no warning
+        assert not warned
+        assert {p.name for p in (out / "keys").glob("*.key")} == {f"{r}.key" for r in roles(2)} | {"ca.key"}
+        assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in (out / "keys").glob("*.key"))
+    else:  # one line from the launcher and each of its three children
+        assert len(warned) == 4 and not (out / "keys").exists()
