@@ -108,9 +108,10 @@ def _read_shard(path: Path, size: int) -> dict[str, np.ndarray]:
     return arrays
 
 
-def load(path: str | Path, limit: int | None = None) -> Dataset:
+def load(path: str | Path, limit: int | None = None, *, max_label: int | None = None) -> Dataset:
     """Load a dataset into one preallocated array (at most `limit` images); ValueError naming the file
-    (meta.json or a shard) that does not hold what meta.json says."""
+    (meta.json or a shard) that does not hold what meta.json says: with max_label (the not-in-view class,
+    meta.json's classes.n), a shard holding a label above it."""
     root = Path(path)
     meta = read_meta(root)
     n = meta["n"] if limit is None else min(meta["n"], limit)
@@ -126,6 +127,10 @@ def load(path: str | Path, limit: int | None = None) -> Dataset:
         if i >= n:
             break
         z = _read_shard(root / name, s)
+        top = int(z["labels"].max(initial=0))
+        if max_label is not None and top > max_label:
+            raise ValueError(f"dataset shard {root / name} holds label {top}, outside the classes 0..{max_label} "
+                             f"({max_label} = not in view)")
         k = min(len(z["labels"]), n - i)
         images[i : i + k] = z["images"][:k]
         labels[i : i + k] = z["labels"][:k]

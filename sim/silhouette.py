@@ -12,14 +12,20 @@ behind partial occlusion. Ground truth throughout: an analysis, never a run-time
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 import numpy as np
 from tqdm import tqdm
 
 from common.config import FovguardConfig
 from common.labels import BearingClasses
-from sim import dataset
-from sim.camera import RawImage
-from sim.world import World
+from common.shards import SPLITS
+from sim.worlds import ENVS
+
+if TYPE_CHECKING:  # pybullet: imported once meta.json is checked (it prints a line on stderr)
+    from sim.camera import RawImage
+    from sim.world import World
 
 
 def centroid_class(raw: RawImage, leader_body: int, world: World, classes: BearingClasses) -> int:
@@ -30,15 +36,33 @@ def centroid_class(raw: RawImage, leader_body: int, world: World, classes: Beari
     return classes.label(world.camera.bearing_of_column(float(cols.mean()) + 0.5))
 
 
-def silhouette_predictions(meta: dict, n: int, cfg: FovguardConfig,
-                           labels: np.ndarray, progress: bool = True) -> np.ndarray:
+def render_plan(meta: dict, source: str | Path = "dataset meta.json") -> tuple[str, str, int, int]:
+    """(env, split, seed, n) that sim.dataset rendered the dataset of meta from; ValueError naming
+    `source` (the meta.json path) and the key when one is missing or not what `fovguard dataset` writes."""
+    missing = [key for key in ("env", "split", "seed", "n") if key not in meta]
+    if missing:
+        raise ValueError(f"{source} lacks its env, split, seed or n ({', '.join(missing)}): "
+                         "not made by `fovguard dataset`")
+    env, split, seed, total = (meta[key] for key in ("env", "split", "seed", "n"))
+    if env not in ENVS:
+        raise ValueError(f"{source}: env is {env!r:.40}, not a world (one of {', '.join(ENVS)})")
+    if split not in SPLITS:
+        raise ValueError(f"{source}: split is {split!r:.40}, expected one of {', '.join(SPLITS)}")
+    for key, v in (("seed", seed), ("n", total)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"{source}: {key} is {v!r:.40}, expected a non-negative integer")
+    return env, split, seed, total
+
+
+def silhouette_predictions(meta: dict, n: int, cfg: FovguardConfig, labels: np.ndarray, progress: bool = True,
+                           source: str | Path = "dataset meta.json") -> np.ndarray:
     """Centroid classes of the first n images of the dataset described by meta (its env,
-    split and seed), whose stored labels are `labels`; raises ValueError when the re-rendered
-    labels differ (the dataset was made with another configuration or code)."""
-    try:
-        env, split, seed, total = str(meta["env"]), str(meta["split"]), int(meta["seed"]), int(meta["n"])
-    except (KeyError, TypeError, ValueError):
-        raise ValueError("dataset meta.json lacks its env, split, seed or n: not made by `fovguard dataset`") from None
+    split and seed; `source` names its meta.json in errors), whose stored labels are `labels`;
+    raises ValueError when meta.json cannot be re-rendered or the re-rendered labels differ
+    (the dataset was made with another configuration or code)."""
+    env, split, seed, total = render_plan(meta, source)
+    from sim import dataset  # pybullet: after the check of meta.json
+
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
     pred = np.empty(n, np.int64)
     with dataset.dataset_world(env, cfg) as world, \

@@ -212,3 +212,54 @@ def test_robots_are_bounded_by_the_wire_messages(tmp_path):
     for command, bound in [("launch", 2), ("sim", 1), ("kinematic", 2)]:
         assert f"({bound}..{MAX_ROBOTS})" in " ".join(fovguard(command, "--help").stdout.split()), command
     assert not (tmp_path / "o").exists()
+
+
+def _edit_meta(data: Path, part: str | None, key: str, value) -> None:
+    """Set meta.json's key (in its `part` object, or at the top when None) to value; `...` leaves the key out."""
+    doc = json.loads((data / "meta.json").read_text())
+    node = doc if part is None else doc[part]
+    node.pop(key) if value is ... else node.update({key: value})
+    (data / "meta.json").write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize("command, part, key, value", [
+    ("eval", "camera", "depth_max_m", ...),  # a missing key: named with the file
+    ("train", "camera", "hfov_rad", None),  # null: float(None) was a TypeError traceback
+    ("eval", "classes", "n", "many"),
+    ("eval", "camera", "width_px", [88]),
+    ("train", "classes", "n", 0),  # would divide by zero in the class widths
+    ("eval", "classes", "order", "sideways"),
+])
+def test_bad_camera_or_class_setting_in_meta_json_is_named(tmp_path, good, command, part, key, value):
+    data = write_dataset(tmp_path / "d")
+    _edit_meta(data, part, key, value)
+    assert "Traceback" not in refused([command, "--data", data, *_target(command, tmp_path, good)],
+                                      data / "meta.json", f"{part}.{key}")
+    assert not (tmp_path / "m.pt").exists()
+
+
+@pytest.mark.parametrize("command, label", [("eval", CLASSES.not_in_view + 1), ("eval", 255),
+                                            ("train", CLASSES.not_in_view + 1)])
+def test_shard_label_outside_the_classes_is_named(tmp_path, good, command, label):
+    """Labels run 0..n_classes (n_classes = not in view); eval used to end in an IndexError traceback."""
+    data = write_dataset(tmp_path / "d")
+    with np.load(data / SHARD) as z:
+        labels = z["labels"].copy()
+    labels[3] = label
+    _resave(data / SHARD, {"labels": labels})
+    line = refused([command, "--data", data, *_target(command, tmp_path, good)], data / SHARD, label,
+                   f"0..{CLASSES.not_in_view}")
+    assert "Traceback" not in line and not (tmp_path / "m.pt").exists()
+
+
+@pytest.mark.parametrize("key, value", [("env", "nowhere"), ("split", "validation"), ("seed", -1), ("seed", 1.5),
+                                        ("env", ...)])
+def test_eval_bound_refuses_a_dataset_it_cannot_re_render(tmp_path, good, key, value):
+    """--bound re-renders the dataset from meta.json's env, split and seed: a bad one is named, before any world."""
+    data = write_dataset(tmp_path / "d")
+    _edit_meta(data, None, "env", "oval")  # a world, so that only `key` is wrong
+    _edit_meta(data, None, key, value)
+    config = tmp_path / "tiny.toml"
+    config.write_text("[estimator]\nimage_size_px = 8\n")  # the test datasets' image size
+    refused(["eval", "--data", data, "--model", good[1], "--bound", "--config", config, "--json"],
+            data / "meta.json", key)

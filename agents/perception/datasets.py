@@ -7,6 +7,9 @@ the order or batch they are drawn in and a run is reproducible from its seed.
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -15,22 +18,51 @@ from agents.perception.augment import Augmenter
 from agents.perception.mlp import to_tensor
 
 
-def dataset_settings(meta: dict) -> dict:
-    """Model settings (agents.perception.model_io) of the camera and classes a dataset used."""
-    cam, cls = meta.get("camera") or {}, meta.get("classes") or {}
-    try:
-        return {
-            "hfov_rad": float(cam["hfov_rad"]),
-            "depth_min_m": float(cam["depth_min_m"]),
-            "depth_max_m": float(cam["depth_max_m"]),
-            "mlp_width_px": int(cam["width_px"]),  # the dataset's render resolution
-            "mlp_height_px": int(cam["height_px"]),
-            "n_classes": int(cls["n"]),
-            "class_order": cls["order"],
-            "image_size": int(meta["image_size"]),
-        }
-    except KeyError as err:
-        raise ValueError(f"dataset meta.json lacks the camera/class setting {err}") from None
+_ORDERS = ("phi_ascending", "phi_descending")
+
+
+def dataset_settings(meta: dict, source: str | Path = "dataset meta.json") -> dict:
+    """Model settings (agents.perception.model_io) of the camera and classes a dataset used; ValueError
+    naming `source` (the meta.json path) and the key when one is missing or not a usable value."""
+
+    def get(part: str | None, key: str):
+        name = key if part is None else f"{part}.{key}"
+        try:
+            value = meta[key] if part is None else meta[part][key]
+        except (KeyError, TypeError):  # the key, or its camera/classes object, is missing or not an object
+            raise ValueError(f"{source} lacks the setting {name}") from None
+        return name, value
+
+    def number(part: str | None, key: str, lo: float, hi: float = math.inf) -> float:
+        name, v = get(part, key)
+        try:
+            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and lo < float(v) < hi  # NaN fails
+        except OverflowError:  # an integer beyond float
+            ok = False
+        if not ok:
+            raise ValueError(f"{source}: {name} is {v!r:.40}, expected a number in ({lo:g}, {hi:g})")
+        return float(v)
+
+    def integer(part: str | None, key: str, lo: int, hi: int) -> int:
+        name, v = get(part, key)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ValueError(f"{source}: {name} is {v!r:.40}, expected an integer in {lo}..{hi}")
+        return v
+
+    depth_min = number("camera", "depth_min_m", 0.0)
+    order_name, order = get("classes", "order")
+    if order not in _ORDERS:
+        raise ValueError(f"{source}: {order_name} is {order!r:.40}, expected one of {', '.join(_ORDERS)}")
+    return {
+        "hfov_rad": number("camera", "hfov_rad", 0.0, math.pi),
+        "depth_min_m": depth_min,
+        "depth_max_m": number("camera", "depth_max_m", depth_min),
+        "mlp_width_px": integer("camera", "width_px", 1, 1 << 16),  # the dataset's render resolution
+        "mlp_height_px": integer("camera", "height_px", 1, 1 << 16),
+        "n_classes": integer("classes", "n", 1, 255),  # labels are uint8: the not-in-view class n <= 255
+        "class_order": order,
+        "image_size": integer(None, "image_size", 1, 1 << 16),
+    }
 
 
 class AugmentedImages(Dataset):

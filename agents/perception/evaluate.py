@@ -81,10 +81,10 @@ def evaluate(model_path: str | Path, data_dir: str | Path, precision: Precision 
     perception.mlp_precision); the model must match the dataset's camera and classes."""
     precision = precision or PerceptionConfig().mlp_precision
     meta = shards.read_meta(data_dir)
-    settings = dataset_settings(meta)
+    settings = dataset_settings(meta, Path(data_dir) / "meta.json")
     model, _ = load_model(model_path, settings)
     classes = classes_for(settings)
-    data = shards.load(data_dir, limit=limit)
+    data = shards.load(data_dir, limit=limit, max_label=classes.not_in_view)
     pred, _ = BearingEstimator(model, classes, precision=precision).predict_batch(data.images)
     bad = int(np.sum(~np.isfinite(data.phi) & (data.labels != classes.not_in_view)))
     if bad:
@@ -98,10 +98,10 @@ def silhouette_bound(data_dir: str | Path, cfg: FovguardConfig, limit: int | Non
     from sim.silhouette import silhouette_predictions  # pybullet: only for this analysis
 
     meta = shards.read_meta(data_dir)
-    settings = dataset_settings(meta)
+    settings = dataset_settings(meta, Path(data_dir) / "meta.json")
     check_settings(settings, settings_from_config(cfg), f"dataset {data_dir}")
-    data = shards.load(data_dir, limit=limit)
-    pred = silhouette_predictions(meta, len(data), cfg, data.labels, progress)
+    data = shards.load(data_dir, limit=limit, max_label=classes_for(settings).not_in_view)
+    pred = silhouette_predictions(meta, len(data), cfg, data.labels, progress, source=Path(data_dir) / "meta.json")
     return {**scores(classes_for(settings), data.labels, pred, data.phi, data.L), "env": meta.get("env"),
             "classifier": "silhouette centroid"}
 

@@ -69,11 +69,9 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
     """Train on data_dir, write the best checkpoint to out; returns a summary dict."""
     t0 = time.perf_counter()
     meta = shards.read_meta(data_dir)
-    settings = dataset_settings(meta)
+    settings = dataset_settings(meta, Path(data_dir) / "meta.json")
     classes = classes_for(settings)
-    data = shards.load(data_dir, limit=opts.limit)
-    if int(data.labels.max(initial=0)) > classes.not_in_view:
-        raise ValueError(f"dataset {data_dir} has labels above the not-in-view class {classes.not_in_view}")
+    data = shards.load(data_dir, limit=opts.limit, max_label=classes.not_in_view)
     train_idx, val_idx = split_indices(len(data), opts.val_frac, opts.seed)
     val_images, val_labels = data.images[val_idx], data.labels[val_idx]
 
