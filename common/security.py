@@ -36,11 +36,6 @@ CA_CERT = "ca.crt"
 ROUTER = "router"
 
 
-def role_name(bus_name: str) -> str:
-    """Certificate common name of a bus process name: 'robot/1' -> 'robot-1', 'sim' -> 'sim'."""
-    return bus_name.replace("/", "-")
-
-
 def roles(n_robots: int) -> list[str]:
     """Every identity of a run of n robots."""
     return ["sim", *(f"robot-{i}" for i in range(n_robots)), "launcher", ROUTER]
@@ -303,4 +298,6 @@ def session_security(keys_dir: str | Path, keys: Keys, t: Topology | None, role:
     name = t.name if t is not None else role
     if name is None:
         raise ConfigError("security: a session needs a role")
+    if t is not None:
+        flows(keys, t)  # a topology no policy is made for fails here, before any session opens
     return SessionSecurity(load_identity(keys_dir, name), keys, t)

@@ -303,3 +303,10 @@ def test_launch_is_secure_without_extra_steps_and_insecure_only_when_asked(secur
         assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in (out / "keys").glob("*.key"))
     else:  # one line from the launcher and each of its three children
         assert len(warned) == 4 and not (out / "keys").exists()
+
+
+def test_a_secure_robot_that_does_not_follow_the_chain_is_refused_before_it_starts(keys):
+    res = _cli("agent", "--id", 2, "--leader", 0, "--estimator", "oracle", "--keys", keys,
+               "--set", "security.truth_to_robots=true")
+    assert res.returncode == 2 and _ours(res.stderr) == [
+        "fovguard agent: security: a secure run is a chain: robot 2 follows robot 1 (got leader 0)"], res.stderr
