@@ -1,7 +1,8 @@
 # Three-robot chain over a Zenoh router: `docker compose up` (or docker-compose / podman-compose up).
 # Every fovguard process is a Zenoh client of the router (FOVGUARD_MODE / FOVGUARD_CONNECT);
 # the bearing model is prepared once on the shared `models` volume by the `model` service, and
-# the Rerun parts land on the `runs` volume (under /runs/compose).
+# the Rerun parts land on the `runs` volume (under /runs/compose). The bus is plain TCP
+# (--insecure: no identities, one warning line per process) until a keys service provides them.
 #
 # Variables (defaults after `:-`); an air-gapped site points the images at its own registry:
 #   FOVGUARD_IMAGE, FOVGUARD_ZENOH_IMAGE    the project's image and the router's
@@ -61,23 +62,23 @@ services:
   sim:
     <<: *fovguard
     command: ["sim", "--robots", "3", "--env", "oval", "--duration", "${FOVGUARD_DURATION:-70}",
-              "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--rerun", "/runs/compose/sim.rrd"]
+              "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure", "--rerun", "/runs/compose/sim.rrd"]
 
   robot0:
     <<: *fovguard
-    command: ["agent", "--id", "0", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
+    command: ["agent", "--id", "0", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure",
               "--rerun", "/runs/compose/robot_0.rrd"]
 
   robot1:
     <<: *fovguard
     command: ["agent", "--id", "1", "--leader", "0", "--controller", "cbf", "--estimator", "learned",
-              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
+              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure",
               "--rerun", "/runs/compose/robot_1.rrd"]
 
   robot2:
     <<: *fovguard
     command: ["agent", "--id", "2", "--leader", "1", "--controller", "cbf", "--estimator", "learned",
-              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
+              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure",
               "--rerun", "/runs/compose/robot_2.rrd"]
 
 volumes:
