@@ -31,7 +31,7 @@ from common.bus import Bus, Keys
 from common.config import ConfigError, FovguardConfig, load_config
 from common.geometry import Pose, pair_state
 from common.messages import Diag, Stats, Truth
-from common.security import SessionSecurity, Topology, session_security
+from common.security import SessionSecurity, Topology, load_identity, session_security
 from deploy.cpu_latency import realtime_cpu_latency
 from deploy.errors import UsageError
 
@@ -454,6 +454,9 @@ def launch(args: argparse.Namespace) -> dict:
 
         make_keys(out / "keys", args.robots, force=True)
         cfg = cfg.model_copy(update={"security": cfg.security.model_copy(update={"keys": str(out / "keys")})})
+    if not cfg.security.insecure:  # every child's identity, checked before any child starts
+        for role in ("sim", *(f"robot-{i}" for i in range(args.robots))):
+            load_identity(cfg.security.keys, role)
     security = bus_security(cfg, Topology("launcher", args.robots), "fovguard launch")
     endpoint = f"tcp/127.0.0.1:{port}"
     stop = stop_on_signals()

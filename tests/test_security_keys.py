@@ -310,3 +310,11 @@ def test_a_secure_robot_that_does_not_follow_the_chain_is_refused_before_it_star
                "--set", "security.truth_to_robots=true")
     assert res.returncode == 2 and _ours(res.stderr) == [
         "fovguard agent: security: a secure run is a chain: robot 2 follows robot 1 (got leader 0)"], res.stderr
+
+
+def test_launch_with_a_keys_directory_short_of_a_robot_is_refused_before_any_process_starts(tmp_path):
+    make_keys(tmp_path / "k", 2)
+    res = _cli("launch", "--robots", 3, "--estimator", "oracle", "--keys", tmp_path / "k", "--out", tmp_path / "o")
+    assert res.returncode == 2 and _ours(res.stderr) == [
+        f"fovguard launch: security: {tmp_path / 'k' / 'robot-2.crt'} is missing (the keys of role 'robot-2')"]
+    assert not (tmp_path / "o" / "logs").exists()
