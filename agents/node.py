@@ -16,9 +16,10 @@ skipped. Ground truth is read only by the explicit oracle estimator (--estimator
 What is admitted (agents/admission.py), each rejection counted by reason (`rejected_<reason>`):
 clocks of the simulator heard first only, frames, odometry and states not implausibly ahead of
 its clock, frames newer than the last one taken, the leader's newest incarnation and within it a
-newer seq. The run ends when the simulator's clock says 'done' for the last tick heard and then
-either the simulator's liveliness token goes (its session closed) or no tick follows within
-runtime.lockstep_timeout_s + 1 s (a 'done' contradicted by a later tick is rejected); a robot that hears nothing from
+newer seq. The run ends when the simulator's clock says 'done' for the last tick heard: at once
+when that tick is the run's planned last one (Clock.end), else (a simulator stopped early) once
+its liveliness token goes or no tick follows within runtime.lockstep_timeout_s + 1 s (a 'done'
+contradicted by a later tick is rejected); a robot that hears nothing from
 its simulator, or from its leader while the simulator runs, for runtime.peer_lost_s ends with
 `outcome` set to the one-line reason (the process then exits 1).
 """
@@ -46,6 +47,7 @@ from sim.unicycle import clip_command
 
 STATS_PERIOD_S = 0.5
 WAKE_S = 0.1  # the loop looks at its clocks at least this often [s]
+LAST_INPUT_WAIT_S = 1.0  # after the planned 'done', the longest wait for the last tick's input [s]
 NAN4 = (math.nan,) * 4
 
 
@@ -89,7 +91,9 @@ class AgentNode:
         self._started = time.monotonic()
         self.clock = SimClock(cfg.runtime.stamp_lead_s, 100.0 if self.lockstep else 1.5, self._started)
         self._running_stamp = -math.inf  # newest 'running' tick heard [s]
-        self._done_at: tuple[float, float] | None = None  # (wall time, stamp) of an uncontradicted 'done'
+        self._stepped = -math.inf  # stamp of the last input stepped on [s]
+        self._end = math.nan  # the run's last tick, from the simulator's running clocks [s]
+        self._done_at: tuple[float, float, bool] | None = None  # (wall time, stamp, planned end) of a 'done'
         self._frame_stamp = -math.inf  # newest frame taken [s]
         self._input_at: float | None = None  # wall time of the last frame (follower) or odometry (leader)
         self._state_at: float | None = None  # wall time of the last leader state, from the first tick on
@@ -199,6 +203,7 @@ class AgentNode:
             if heard is not None:
                 self.count["max_clock_gap_ms"] = max(self.count["max_clock_gap_ms"], 1e3 * (now - heard))
             if m.state == "running":
+                self._end = m.end
                 if self._running_stamp == -math.inf and self._state_at is None:
                     self._state_at = now  # the leader's silence counts from the first tick
                 self._running_stamp = max(self._running_stamp, m.stamp)
@@ -207,7 +212,7 @@ class AgentNode:
                     self.rejected["contradicted_done"] += 1
             elif m.state == "done" and self._done_at is None:
                 if abs(m.stamp - self._running_stamp) < 1e-6:  # the simulator's 'done' names its last tick
-                    self._done_at = (now, m.stamp)
+                    self._done_at = (now, m.stamp, abs(m.stamp - self._end) < 1e-6)
                 else:
                     self.rejected["contradicted_done"] += 1
             self._cv.notify_all()
@@ -349,12 +354,19 @@ class AgentNode:
         self.rec.scalars(vals)
 
     # -- loop --
+    def _pending(self) -> bool:
+        """Whether an input waits to be stepped on; holds _cv."""
+        return self._frame is not None or (self.leader is None and self._odom_new)
+
     def _ended(self) -> bool:
         """Whether the run is over for this robot: an uncontradicted 'done', or a peer lost for good
         (then `outcome` says which); holds _cv."""
         now, lost_s = time.monotonic(), self.cfg.runtime.peer_lost_s
         if self._done_at is not None:
-            return self._sim_gone or now - self._done_at[0] > self.cfg.runtime.lockstep_timeout_s + 1.0
+            since, stamp, planned = self._done_at
+            if planned:  # the last tick's input may arrive after the 'done' (another priority): answer it first
+                return self._stepped >= stamp - 1e-9 or now - since > LAST_INPUT_WAIT_S
+            return self._sim_gone or now - since > self.cfg.runtime.lockstep_timeout_s + 1.0
         heard = self.clock.heard_at
         if heard is None and now - self._started > self.cfg.runtime.start_timeout_s + lost_s:
             self.outcome = f"never heard the simulator of run {self.cfg.bus.run!r} ({now - self._started:.0f} s)"
@@ -370,9 +382,9 @@ class AgentNode:
         stamp = math.nan
         while not stop.is_set():
             with self._cv:
-                if not (self._frame is not None or (self.leader is None and self._odom_new)):
+                if not self._pending():
                     self._cv.wait(WAKE_S)
-                if self._ended():
+                if not self._pending() and self._ended():
                     break
                 frame, self._frame = self._frame, None
                 odom, new_odom = self._odom, self._odom_new
@@ -383,6 +395,9 @@ class AgentNode:
             elif frame is not None:
                 self._follower_step(frame[0], frame[1], odom)
                 stamp = frame[0].stamp
+            if math.isfinite(stamp):
+                with self._cv:
+                    self._stepped = stamp
             if time.monotonic() - last_stats > STATS_PERIOD_S:
                 self.publish_stats(stamp)
                 last_stats = time.monotonic()

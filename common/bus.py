@@ -1,10 +1,15 @@
 """Zenoh transport of the distributed runtime: sessions from config, the key table, typed pub/sub.
 
-Roles: the simulator is the `hub` (it listens on BusConfig.hub unless explicit endpoints are
-given); every other process is a `node` (it connects to the hub, and in peer mode listens on a
-free loopback port that gossip advertises, so robots exchange state directly). Client mode
-sends everything through a Zenoh router named by `connect`. Multicast scouting stays off
-unless configured, so concurrent runs on one host only meet through explicit endpoints.
+Roles: the simulator is the `hub`; every other process (robots, launcher, recorders) is a
+`node`, a Zenoh client with exactly one link. Mode "hub" (the default): the simulator's own
+session is a Zenoh router listening on BusConfig.hub (or `listen`), and every node connects to
+it, so robot i's state reaches robot i+1 through the simulator's host. Mode "client": the hub
+is a client too and all of them connect to a separate Zenoh router named by `connect`. Robots
+never hold links to each other: in a mesh of peers, a robot whose link to a cut robot expired
+kept trying to reconnect to it and received nothing from the simulator until the cut robot
+came back (a leader not cut lost its odometry for 10 s of an 8 s cut of the last follower),
+whereas a client only ever reconnects to its hub. Multicast scouting stays off unless
+configured, so concurrent runs on one host only meet through explicit endpoints.
 
 Quality of service (`STREAM_QOS`): every stream drops rather than blocks under congestion, so a
 slow or cut link never stalls its publisher (with `CongestionControl.BLOCK` one robot's cut froze
@@ -12,8 +17,8 @@ the simulator's loop until Zenoh closed the link 5 s later). The newest sample i
 every key: a frame, an odometry reading, a command or a state replaced by a newer one is worth
 nothing. Express (no batching) on the real-time keys; priorities keep commands and states ahead
 of frames on a shared link. The lease is `BusConfig.lease_ms` (1 s, keep-alive every quarter),
-so a lost peer is noticed within about a second, and connectors retry every second at most, so
-a process is back on the bus within about a second of its link's return.
+so a lost node is noticed within about a second, and a node retries its hub every half second at
+most, so it is back on the bus within about a second of its link's return.
 
 A subscription names its message class: payloads that fail to decode or validate are dropped
 and counted in `Bus.rejected` (per key expression), never raised; an exception in a handler
@@ -112,15 +117,10 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"],
     links only (a tcp/ endpoint is taken as tls/ on the same address), mutual TLS and its access control."""
     listen = list(cfg.listen)
     connect = list(cfg.connect)
-    if cfg.mode == "client":
-        if not connect:
-            connect = [cfg.hub]
-        listen = []
-    elif role == "hub":
-        listen = listen or [cfg.hub]
+    if cfg.mode == "hub" and role == "hub":
+        zenoh_mode, listen = "router", listen or [cfg.hub]
     else:
-        connect = connect or ([cfg.hub] if not listen else [])
-        listen = listen or ["tcp/127.0.0.1:0"]
+        zenoh_mode, connect, listen = "client", connect or [cfg.hub], []
     for e in (*listen, *connect):
         m = _ENDPOINT.match(e)
         if m is None or int(e.rsplit(":", 1)[1].split("?")[0].split("#")[0]) > 65535:
@@ -130,11 +130,11 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"],
     lease = cfg.lease_ms
     z = zenoh.Config()
     try:
-        z.insert_json5("mode", json.dumps(cfg.mode))
+        z.insert_json5("mode", json.dumps(zenoh_mode))
         z.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
         z.insert_json5("listen/endpoints", json.dumps(listen))
         z.insert_json5("connect/endpoints", json.dumps(connect))
-        z.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
+        z.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}))
         z.insert_json5("transport/link/tx/lease", json.dumps(lease))
         z.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
         # A dropped sample waits at most 1 ms (a fragmented frame 5 ms) for room in a full queue.
@@ -166,15 +166,17 @@ def _tls_endpoints(endpoints: list[str]) -> list[str]:
 
 def open_session(cfg: BusConfig, role: Literal["hub", "node"], timeout_s: float = 30.0,
                  security: SessionSecurity | None = None) -> zenoh.Session:
-    """Open a session; a client retries until its router answers or timeout_s passes."""
+    """Open a session; a node (a client of the hub or of a router) retries until it answers or timeout_s passes."""
     deadline = time.monotonic() + timeout_s
+    session_config(cfg, role, security)  # a bad endpoint or setting: at once, not after the deadline
     while True:
         try:
             return zenoh.open(session_config(cfg, role, security))
         except zenoh.ZError as err:
-            if cfg.mode != "client" or time.monotonic() > deadline:
-                raise ConfigError(f"bus: cannot open a {cfg.mode} session ({str(err).splitlines()[0][:160]})") from None
-            time.sleep(0.5)
+            if role == "hub" or time.monotonic() > deadline:
+                where = " or ".join(cfg.connect or (cfg.hub,)) if role == "node" else ", ".join(cfg.listen or (cfg.hub,))
+                raise ConfigError(f"bus: cannot open a session on {where} ({str(err).splitlines()[0][:160]})") from None
+            time.sleep(0.25)
 
 
 class Bus:

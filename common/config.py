@@ -224,15 +224,17 @@ class BusConfig(_Model):
     """Zenoh transport of the distributed runtime (common/bus.py).
 
     With listen and connect both empty the processes meet on one loopback hub: the simulator
-    listens on `hub`, every other process connects to it (and listens on a free loopback port
-    that gossip advertises, so robots talk to each other directly). Multicast scouting is off
-    unless asked for, so runs on one machine never find each other by accident.
+    listens on `hub` and routes, every other process connects to it (robots hold no links to
+    each other). Multicast scouting is off unless asked for, so runs on one machine never find
+    each other by accident.
     """
 
-    mode: Literal["peer", "client"] = Field("peer", description="client: every message goes through a router")
+    mode: Literal["hub", "client"] = Field(
+        "hub", description="hub: the simulator's session routes and every other process connects to it; "
+        "client: every process connects to a separate Zenoh router")
     hub: str = Field("tcp/127.0.0.1:7447", min_length=5, description="default meeting endpoint")
-    listen: tuple[str, ...] = Field((), description="explicit listen endpoints, e.g. tcp/0.0.0.0:7447")
-    connect: tuple[str, ...] = Field((), description="explicit endpoints to connect to (router or peers)")
+    listen: tuple[str, ...] = Field((), description="the simulator's listen endpoints in hub mode, e.g. tcp/0.0.0.0:7447")
+    connect: tuple[str, ...] = Field((), description="endpoints the other processes connect to (the hub or the router)")
     multicast_scouting: bool = False
     run: str = Field("default", pattern=r"^[A-Za-z0-9_\-]{1,64}$", description="key prefix fovguard/<run>/...")
     lease_ms: int = Field(1000, ge=200, le=60000, description="Zenoh lease: a silent peer is dropped after it")

@@ -402,18 +402,20 @@ class Truth(Message):
 class Clock(Message):
     """The simulator's clock: waiting for robots, running, or done (robots then exit).
 
-    inc is the simulator's incarnation (new_incarnation): robots keep to the one they first heard."""
+    inc is the simulator's incarnation (new_incarnation): robots keep to the one they first heard.
+    end is the stamp of the run's last tick [s]: a 'done' at it is the run's planned end."""
 
     KIND: ClassVar[str] = "clock"
     SCHEMA: ClassVar[dict] = {
         "seq": _count, "stamp": _num, "state": _one_of("waiting", "running", "done"),
-        "clock": _one_of("realtime", "lockstep"), "inc": _count,
+        "clock": _one_of("realtime", "lockstep"), "inc": _count, "end": _num,
     }
     seq: int
     stamp: float
     state: str
     clock: str
     inc: int
+    end: float
 
 
 @dataclass(frozen=True)

@@ -113,10 +113,11 @@ class Hosts:
 # -- the observer (a process on the simulator's host) ------------------------------------------
 def observe(connect: str, run: str, robots: int, seconds: float, out: Path) -> None:
     """Record wall-clock arrivals of truth, commands and diagnostics until the simulator's
-    'done' (plus 1 s) or `seconds`; write them to out as JSON (atomically)."""
+    'done' (plus 1 s), SIGTERM or `seconds`; write them to out as JSON (atomically)."""
     lock = threading.Lock()
     rec: dict = {"truth": [], "cmd": {str(i): [] for i in range(robots)}, "diag": {str(i): [] for i in range(robots)}}
     done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
 
     def on_truth(m: Truth) -> None:
         with lock:
@@ -184,7 +185,7 @@ def analyse(rec: dict, fault: Fault, fault_wall: tuple[float, float], robots: in
     others = [i for i in range(robots) if i != target]
     out: dict = {"fault": fault.name, **asdict(fault), "ticks": len(truth)}
     out["sim_gap_ticks"] = _gap_ticks(walls, start + 1.0, end, dt)
-    out["others_gap_ticks"] = max((_gap_ticks([c[0] for c in rec["cmd"][str(i)]], start + 1.0, end - 0.5, dt)
+    out["others_gap_ticks"] = max((_gap_ticks([c[0] for c in rec["cmd"].get(str(i), [])], start + 1.0, end - 0.5, dt)
                                    for i in others), default=math.nan)
     if target is not None:
         # Resumed: the first answer to a frame published after the fault ended.
@@ -224,7 +225,7 @@ def run_fault(fault: Fault, out: Path, robots: int = 3, tail_s: float = 8.0, con
         argv = {"sim": [*PY, "sim", "--robots", str(robots), "--duration", f"{duration:g}", "--listen", hub, *common]}
         for i in range(robots):
             argv[f"r{i}"] = [*PY, "agent", "--id", str(i), *(["--leader", str(i - 1)] if i else []),
-                             "--estimator", "oracle", "--connect", hub, "--listen", f"tcp/{hosts.ip[f'r{i}']}:7447",
+                             "--estimator", "oracle", "--connect", hub,
                              *common]
         rec_path = out / "observer.json"
         for old in (rec_path, rec_path.with_suffix(".started"), *out.glob("*.log")):
@@ -261,14 +262,8 @@ def run_fault(fault: Fault, out: Path, robots: int = 3, tail_s: float = 8.0, con
             elif fault.kind == "kill_sim":
                 procs["sim"].send_signal(signal.SIGKILL)
             f1 = time.time()
-            deadline = time.monotonic() + duration + 60.0
-            for name, p in procs.items():
-                try:
-                    p.wait(max(1.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(5)
-                codes[name] = p.returncode
+            exited_at = _wait_all(procs, duration + 60.0, sim_killed=fault.kind == "kill_sim")
+            codes.update({name: p.returncode for name, p in procs.items()})
         finally:
             for p in procs.values():
                 if p.poll() is None:
@@ -277,9 +272,31 @@ def run_fault(fault: Fault, out: Path, robots: int = 3, tail_s: float = 8.0, con
     rec = json.loads(rec_path.read_text()) if rec_path.exists() else {"truth": [], "cmd": {}, "diag": {}}
     res = analyse(rec, fault, (f0, f1), robots, config)
     res["exit_codes"] = codes
+    if fault.kind == "kill_sim":  # how long each robot took to give up on its simulator
+        res["robots_exit_s"] = {n: round(exited_at[n] - f1, 2) for n in names[1:] if n in exited_at}
     res["last_lines"] = {n: _last_line(logs[n]) for n in names if codes.get(n) not in (0, None)}
     (out / "fault.json").write_text(json.dumps(res, indent=2) + "\n")
     return res
+
+
+def _wait_all(procs: dict[str, subprocess.Popen], timeout_s: float, sim_killed: bool) -> dict[str, float]:
+    """Wait for every process (the observer last: SIGTERM once the others are gone when the simulator
+    was killed); returns each one's exit wall time. Stragglers past timeout_s are killed."""
+    deadline, exited = time.monotonic() + timeout_s, {}
+    others = [n for n in procs if n != "observer"]
+    while time.monotonic() < deadline and len(exited) < len(procs):
+        for name, p in procs.items():
+            if name not in exited and p.poll() is not None:
+                exited[name] = time.time()
+        if sim_killed and all(n in exited for n in others) and "observer" not in exited:
+            procs["observer"].send_signal(signal.SIGTERM)
+            sim_killed = False  # once
+        time.sleep(0.05)
+    for name, p in procs.items():
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+    return exited
 
 
 def _first_tick(marker: Path, sim: subprocess.Popen, timeout_s: float) -> float:
@@ -299,6 +316,84 @@ def _last_line(log: Path) -> str:
     except OSError:
         return ""
     return lines[-1][:300] if lines else ""
+
+
+# -- the campaign ------------------------------------------------------------------------------
+def campaign_faults(quick: bool) -> list[tuple[Fault, float]]:
+    """(fault, runtime.peer_lost_s) of the campaign; quick: the shorter half."""
+    cuts = (1.0, 3.0) if quick else (1.0, 3.0, 8.0, 15.0)
+    out = [(Fault("none"), 30.0), *((Fault("cut", "r2", 4.0, c), 30.0) for c in cuts)]
+    if not quick:
+        out.append((Fault("cut", "r1", 4.0, 3.0), 30.0))
+    out += [(Fault("restart", "r1", 4.0, 2.0), 30.0)]
+    if not quick:
+        out.append((Fault("restart", "r0", 4.0, 2.0), 30.0))
+    out.append((Fault("kill_sim", "sim", 4.0, 0.0), 5.0))
+    return out
+
+
+def run_campaign(out: Path, quick: bool, progress=print) -> list[dict]:
+    """Every fault of campaign_faults in turn; writes out/faults.json, faults.md and faults.png."""
+    results = []
+    for k, (fault, lost_s) in enumerate(campaign_faults(quick)):
+        progress(f"fault {k + 1}/{len(campaign_faults(quick))}: {fault.name}")
+        results.append(run_fault(fault, out / "runs" / f"{k:02d}", peer_lost_s=lost_s))
+    (out / "faults.json").write_text(json.dumps(results, indent=2) + "\n")
+    (out / "faults.md").write_text(faults_table(results))
+    plot_faults(results, out / "faults.png")
+    return results
+
+
+def _fmt(x: float | None, unit: str = "") -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x:.2f}{unit}"
+
+
+def faults_table(results: list[dict]) -> str:
+    """Markdown table of the campaign (see the module docstring for what each column measures)."""
+    rows = ["| fault | longest tick gap [ticks] | longest answer gap, robots not faulted [ticks] | faulted robot "
+            "answers again after [s] | its follower tracks again after [s] | violation steps, pairs not faulted | "
+            "faulted pairs: during / after | exit codes |", "|" + " --- |" * 8]
+    for r in results:
+        faulted = [p for p in r.get("pairs", []) if p["cut"]]
+        during = sum(p["violations_during"] for p in faulted)
+        after = sum(p["violations_after"] for p in faulted)
+        codes = ", ".join(f"{n} {c}" for n, c in r["exit_codes"].items() if n != "observer")
+        rows.append(f"| {r['fault']} | {_fmt(r['sim_gap_ticks'])} | {_fmt(r['others_gap_ticks'])} | "
+                    f"{_fmt(r.get('resume_s'))} | {_fmt(r.get('follower_resume_s'))} | {r.get('uncut_violations', '-')} | "
+                    f"{f'{during} / {after}' if faulted else '-'} | {codes} |")
+    return "\n".join(rows) + "\n"
+
+
+def plot_faults(results: list[dict], path: Path) -> None:
+    """Two panels: the longest gaps of what the fault did not touch (against 2 ticks) and the time
+    the faulted robot and its follower took to resume (against 1 s)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [r["fault"] for r in results]
+    y = np.arange(len(names))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 0.45 * len(names) + 1.8), sharey=True)
+    finite = lambda v: v if v is not None and math.isfinite(v) else np.nan  # noqa: E731
+    a.barh(y - 0.2, [finite(r["sim_gap_ticks"]) for r in results], 0.4, label="simulator ticks", color="tab:blue")
+    a.barh(y + 0.2, [finite(r["others_gap_ticks"]) for r in results], 0.4, label="answers of robots not faulted",
+           color="tab:green")
+    a.axvline(2.0, color="tab:red", ls="--", label="goal: 2 periods")
+    a.set(xlabel="longest gap [ticks of 1/30 s]", yticks=y, yticklabels=names, title="what the fault did not touch")
+    a.legend(loc="lower right", fontsize=8)
+    b.barh(y - 0.2, [finite(r.get("resume_s")) for r in results], 0.4, label="faulted robot answers again (restart: with start-up)",
+           color="tab:orange")
+    b.barh(y + 0.2, [finite(r.get("follower_resume_s")) for r in results], 0.4,
+           label="its follower tracks (restarts)", color="tab:purple")
+    b.axvline(1.0, color="tab:red", ls="--", label="goal: 1 s")
+    b.set(xlabel="time to resume after the fault ended [s]", title="the faulted robot")
+    b.legend(loc="lower right", fontsize=8)
+    a.invert_yaxis()
+    fig.suptitle("Fault campaign: 3 robots in network namespaces, real time, oracle estimator")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,7 +33,7 @@ from common.geometry import Pose, pair_state
 from common.messages import Diag, Stats, Truth
 from common.security import SessionSecurity, Topology, load_identity, session_security
 from deploy.cpu_latency import realtime_cpu_latency
-from deploy.errors import UsageError
+from deploy.errors import UsageError, out_dir
 
 PAIR_KEYS = ("sent", "dropped", "delivered")
 
@@ -50,10 +50,12 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     env = os.environ.get
     p.add_argument("--run", default=env("FOVGUARD_RUN"),
                    help="run name: the key prefix fovguard/<run>/ and the Rerun recording id (env FOVGUARD_RUN)")
-    p.add_argument("--mode", choices=("peer", "client"), default=env("FOVGUARD_MODE"),
-                   help="Zenoh mode, client: through a router (env FOVGUARD_MODE)")
+    p.add_argument("--mode", choices=("hub", "client"), default=env("FOVGUARD_MODE"),
+                   help="hub: the simulator routes and the others connect to it; client: everybody connects to a "
+                   "Zenoh router (env FOVGUARD_MODE)")
     p.add_argument("--listen", action="append", default=_env_list("FOVGUARD_LISTEN"), metavar="ENDPOINT",
-                   help="e.g. tcp/0.0.0.0:7447 (repeatable; env FOVGUARD_LISTEN, comma-separated)")
+                   help="the simulator's endpoint in hub mode, e.g. tcp/0.0.0.0:7447 (repeatable; env "
+                   "FOVGUARD_LISTEN, comma-separated)")
     p.add_argument("--connect", action="append", default=_env_list("FOVGUARD_CONNECT"), metavar="ENDPOINT",
                    help="e.g. tcp/10.0.0.1:7447 (repeatable; env FOVGUARD_CONNECT, comma-separated)")
     p.add_argument("--rerun", metavar="URL_OR_RRD", help="stream to a Rerun viewer (rerun+http://...) or save to a .rrd")
@@ -447,8 +449,7 @@ def launch(args: argparse.Namespace) -> dict:
     cfg = config_from_args(args, extra)
     if args.duration is None:
         args.duration = cfg.scenario.duration_s
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args.out)
     if not cfg.security.insecure and cfg.security.keys is None:  # a throwaway set for this run
         from deploy.keys import make_keys
 
@@ -461,19 +462,20 @@ def launch(args: argparse.Namespace) -> dict:
     endpoint = f"tcp/127.0.0.1:{port}"
     stop = stop_on_signals()
     launcher = Launcher(cfg, args, out)
-    bus = Bus(cfg.bus.model_copy(update={"listen": (), "connect": (endpoint,)}), "node", "launcher",
-              security=security)
-    record = RunRecord(bus, args.robots)
-    ok = False
+    ok, bus, counters, rejected = False, None, {}, 0
     try:
-        launcher.start(endpoint)
+        launcher.start(endpoint)  # the simulator's session is the hub the launcher's joins
+        bus = Bus(cfg.bus.model_copy(update={"listen": (), "connect": (endpoint,)}), "node", "launcher",
+                  timeout_s=cfg.runtime.start_timeout_s, security=security)
+        record = RunRecord(bus, args.robots)  # subscribed long before the robots are up and the clock starts
         ok = launcher.wait(stop, cfg.runtime.start_timeout_s + 30.0 + 20.0 * args.duration, record.started)
     finally:
         codes = launcher.shutdown()
         time.sleep(0.2)
-        counters = record.counters()
-        rejected = bus.rejected_total()
-        bus.close()
+        if bus is not None:
+            counters = record.counters()
+            rejected = bus.rejected_total()
+            bus.close()
     for line in launcher.died(codes):
         print(f"fovguard launch: {line}", file=sys.stderr)
     a = record.arrays(cfg)

@@ -274,6 +274,9 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
            "Wall time per simulated second is read off each run's real-time factor; runs that shared the "
            "machine with other work read higher.", ""]
 
+    # 7: faults of the distributed runtime.
+    md += faults_section(out, quick)
+
     # Provenance.
     elapsed = time.monotonic() - t_start
     md += ["## Machine and command", "",
@@ -299,6 +302,24 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
         "filter": drive,
     }, indent=2))
     return path
+
+
+def faults_section(out: Path, quick: bool) -> list[str]:
+    """Section 7: the fault campaign (deploy/faults.py) in out/faults, or why it could not run here."""
+    from deploy.faults import Hosts, faults_table, run_campaign
+
+    md = ["## 7. Faults (3 robots in network namespaces, real time, oracle estimator)", ""]
+    why = Hosts.available()
+    if why:
+        return md + [f"Not run on this machine: {why}. `fovguard faults --out DIR` runs the campaign alone.", ""]
+    results = run_campaign(out / "faults", quick, progress=lambda line: print(f"report: {line}", flush=True))
+    return md + ["![faults](faults/faults.png)", "", faults_table(results),
+                 "Gaps are wall-clock gaps between consecutive ticks of the simulator and between consecutive "
+                 "answers of each robot the fault did not touch, seen from the simulator's host, from the second "
+                 "second on. A cut robot resumes when it answers a frame published after its link came back; a "
+                 "restarted one when it answers at all (this includes the process's start-up), and its follower "
+                 "when it tracks again after that. A killed simulator is noticed by every robot after "
+                 "runtime.peer_lost_s (5 s here): they exit 1 with one line. Per-run records in faults/runs/.", ""]
 
 
 def _cores() -> int:

@@ -58,6 +58,9 @@ class SimResult:
         return self.sim_time_s / self.wall_s if self.wall_s > 0 else math.nan
 
 
+LEAVE_TIMEOUT_S = 5.0  # after 'done', the longest wait for the robots to leave before the session closes
+
+
 def every(rate_hz: float, dt: float) -> int:
     """Ticks between publications at rate_hz with tick dt (at least 1)."""
     return max(1, int(round(1.0 / (rate_hz * dt))))
@@ -78,6 +81,7 @@ class SimNode:
                  recorder: Recorder | None = None, seed: int = 0) -> None:
         self.cfg, self.bus, self.n = cfg, bus, n_robots
         self.duration_s = duration_s
+        self.end_s = int(round(duration_s / cfg.sim.dt_s)) * cfg.sim.dt_s  # the last tick's stamp [s]
         self.world = World(env, cfg, n_robots, seed=seed)
         self.rec = recorder or Recorder(cfg.bus.run, None)
         self.keys = bus.keys
@@ -144,7 +148,7 @@ class SimNode:
         """Announce 'waiting' until every robot process is alive; returns the missing ones."""
         deadline = time.monotonic() + self.cfg.runtime.start_timeout_s
         while not stop.is_set() and time.monotonic() < deadline:
-            self.bus.publish(self.keys.clock(), Clock(0, 0.0, "waiting", self.cfg.runtime.clock, self.inc))
+            self.bus.publish(self.keys.clock(), Clock(0, 0.0, "waiting", self.cfg.runtime.clock, self.inc, self.end_s))
             with self._lock:
                 if len(self._alive & set(range(self.n))) == self.n:
                     return set()
@@ -177,7 +181,7 @@ class SimNode:
             if i > 0:
                 self._ask(i, t, frame=True)
             self.bus.publish(self.keys.camera(i), msg)
-        self.bus.publish(self.keys.clock(), Clock(k, t, "running", self.cfg.runtime.clock, self.inc))
+        self.bus.publish(self.keys.clock(), Clock(k, t, "running", self.cfg.runtime.clock, self.inc, self.end_s))
 
     def _wait_commands(self, t: float) -> bool:
         """Lockstep: wait until every live robot answered stamp t; False on timeout."""
@@ -260,8 +264,14 @@ class SimNode:
         counters = {key: (v if v == v else -1.0) for key, v in counters.items()}  # NaN -> -1 (no sample)
         for _ in range(3):  # best effort: the clock and counters are what shut the run down
             self.bus.publish(self.keys.stats("sim"), Stats("sim", result.sim_time_s, counters))
-            self.bus.publish(self.keys.clock(), Clock(result.ticks, result.sim_time_s, "done", self.cfg.runtime.clock, self.inc))
+            self.bus.publish(self.keys.clock(), Clock(result.ticks, result.sim_time_s, "done", self.cfg.runtime.clock,
+                                                      self.inc, self.end_s))
             time.sleep(0.05)
+        # This session routes every other (hub mode): hold it until the robots' final counters are out.
+        deadline = time.monotonic() + LEAVE_TIMEOUT_S
+        with self._lock:
+            while self._alive and time.monotonic() < deadline:
+                self._lock.wait(0.05)
 
     def close(self) -> None:
         self._liveliness.undeclare()

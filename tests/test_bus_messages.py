@@ -36,7 +36,7 @@ def _examples():
         CmdVel(1, 4, 0.1, 0.3, 0.2),
         State(0, 5, 0.2, 0.3, 0.1, -3.0, 7),
         Truth(9, 0.3, ((0.0, 1.0, 0.2), (1.0, 2.0, 0.3)), (False, True)),
-        Clock(1, 0.033, "running", "lockstep", 9),
+        Clock(1, 0.033, "running", "lockstep", 9, 70.0),
         Diag(2, 1, 0.1, "tracking", 1, (1.5, 1.0), (1.5, NAN, 0.1), True, (0.3, 0.1), (0.4, 0.2),
              (1.0, 6.0, 0.5, 0.4), (False, False, True, False), True, 0.0, 12.0, (1.0, 2.0, 30.0, 40.0), 0.03, 1.2),
         Stats("robot/1", 2.0, {"frames": 10, "skipped": 0, "rate": 29.5}),

@@ -40,10 +40,12 @@ def test_default_endpoints_are_explicit_loopback_and_multicast_is_off():
     cfg = BusConfig(hub="tcp/127.0.0.1:7999")
     hub, node = session_config(cfg, "hub"), session_config(cfg, "node")
     get = lambda c, key: json.loads(c.get_json(key))  # noqa: E731
-    assert get(hub, "listen/endpoints") == ["tcp/127.0.0.1:7999"]
-    assert get(node, "connect/endpoints") == ["tcp/127.0.0.1:7999"]
-    assert get(node, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert get(hub, "listen/endpoints") == ["tcp/127.0.0.1:7999"] and get(hub, "mode") == "router"
+    # A node is a client of the hub: one link, nothing to reconnect to but the hub (common/bus.py).
+    assert get(node, "connect/endpoints") == ["tcp/127.0.0.1:7999"] and get(node, "mode") == "client"
+    assert get(node, "listen/endpoints") == []
     assert get(node, "scouting/multicast/enabled") is False
+    assert get(node, "transport/link/tx/lease") == 1000
     client = session_config(BusConfig(mode="client", connect=("tcp/10.0.0.1:7447",)), "node")
     assert get(client, "mode") == "client" and get(client, "listen/endpoints") == []
 

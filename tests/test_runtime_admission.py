@@ -60,7 +60,7 @@ def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_pat
             bus.publish(k.cmd_vel(1), CmdVel(1, 10**6, last.stamp - 0.0123, 0.0, 7.0))  # answers no frame
             bus.publish(k.camera(1), frame)
             bus.publish(k.state(0), State(0, 10**6 + j, 1.0e6, 1.0, 7.0, 0.0, last.inc + 1))
-            bus.publish(k.clock(), Clock(last.seq, last.stamp, "done", "lockstep", last.inc))  # names the last tick
+            bus.publish(k.clock(), Clock(last.seq, last.stamp, "done", "lockstep", last.inc, last.stamp))  # names the last tick
             time.sleep(0.1)
         out, _ = proc.communicate(timeout=300)
     finally:
@@ -71,9 +71,10 @@ def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_pat
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     c = m["counters"]
     assert m["completed"] and m["gaps"]["unanswered"] == 0, m["gaps"]
-    assert c["sim"]["rejected_future_cmd"] >= 10 and c["sim"]["rejected_unasked_cmd"] >= 10
-    assert c["robot/1"]["rejected_future_frame"] >= 10 and c["robot/1"]["rejected_future_state"] >= 10
-    assert all(c[f"robot/{i}"]["rejected_contradicted_done"] >= 1 for i in range(3))
+    # Each was sent 10 times; a stream drops rather than queues when a CPU is slow to send (common/bus.py).
+    assert c["sim"]["rejected_future_cmd"] >= 5 and c["sim"]["rejected_unasked_cmd"] >= 5
+    assert c["robot/1"]["rejected_future_frame"] >= 5 and c["robot/1"]["rejected_future_state"] >= 5
+    assert all(c[f"robot/{i}"]["rejected_contradicted_done"] >= 5 for i in range(3))
     assert all(c[f"robot/{i}"]["steps"] >= c["sim"]["ticks"] for i in range(3))  # nobody left early
     assert [p["fov_violation_steps"] for p in m["pairs"]] == [0, 0]
 

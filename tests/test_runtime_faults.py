@@ -62,7 +62,7 @@ def _wait(pred, timeout):
 
 def _bad_payloads(cls, example: bytes, rng: np.random.Generator) -> list[bytes]:
     """Random bytes, a truncated valid message of the key's type, and a valid message of another kind."""
-    other = Stats("x", 0.0, {}).encode() if cls is not Stats else Clock(0, 0.0, "done", "lockstep", 1).encode()
+    other = Stats("x", 0.0, {}).encode() if cls is not Stats else Clock(0, 0.0, "done", "lockstep", 1, 8.0).encode()
     return [rng.bytes(int(rng.integers(1, 300))), example[: int(rng.integers(1, len(example)))], other]
 
 
@@ -76,7 +76,7 @@ def test_garbage_on_every_subscribed_key_is_dropped_and_counted_while_the_chain_
         k, rng = bus.keys, np.random.default_rng(0)
         cam = Camera.from_arrays(1, 0, 0.0, np.zeros((120, 160, 3), np.uint8), np.ones((120, 160), np.float32)).encode()
         targets = [(k.truth(), Truth, Truth(0, 0.0, ((0, 0, 0),) * 3, (False,) * 3).encode()),
-                   (k.clock(), Clock, Clock(0, 0.0, "done", "lockstep", 1).encode()),
+                   (k.clock(), Clock, Clock(0, 0.0, "done", "lockstep", 1, 8.0).encode()),
                    (k.stats("robot/1"), Stats, Stats("robot/1", 0.0, {"a": 1}).encode())]
         for i in range(3):
             targets += [(k.camera(i), Camera, cam), (k.odom(i), Odom, Odom(i, 0, 0, 0, 0, 0, 0, 0).encode()),

@@ -77,9 +77,8 @@ def test_chain_across_network_namespaces(hosts):
     hub = f"tcp/{SIM_IP}:7447"
     cmds = {"sim": ["sim", "--robots", "3", "--duration", "3", "--listen", hub, *common]}
     for k in range(3):
-        ns, ip = hosts[f"r{k}"]
         cmds[f"r{k}"] = ["agent", "--id", str(k), *(["--leader", str(k - 1)] if k else []), "--estimator", "oracle",
-                         "--connect", hub, "--listen", f"tcp/{ip}:7447", *common]
+                         "--connect", hub, *common]
     procs = {n: subprocess.Popen(["ip", "netns", "exec", hosts[n][0], *py, *argv], cwd=ROOT, text=True,
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE) for n, argv in cmds.items()}
     try:
@@ -94,7 +93,7 @@ def test_chain_across_network_namespaces(hosts):
     assert res["sim"]["ticks"] == 90 and res["sim"]["lockstep_timeouts"] == 0
     for k in range(3):
         assert res[f"r{k}"]["steps"] >= 85
-    for k in (1, 2):  # leader state crossed hosts (robot k-1's host -> robot k's host) through the impaired link
+    for k in (1, 2):  # leader state crossed hosts (robot k-1's -> the sim's -> robot k's) through the impaired link
         r = res[f"r{k}"]
         assert r["link_sent"] >= 85 and r["link_dropped"] > 0 and r["link_delivered"] > 0.7 * r["link_sent"]
         assert r["processed"] >= 85 and r["late_truth"] == 0

@@ -27,6 +27,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--id must be >= 0 and --leader another robot's index")
     if args.id > 0 and args.leader is None:
         raise UsageError(f"robot {args.id} needs --leader (only robot 0 drives the route)")
+    if args.listen:
+        raise UsageError("--listen is the simulator's: a robot only connects (--connect its hub or router)")
     if args.estimator == "learned" and args.leader is not None and not args.model:
         raise UsageError("--estimator learned needs --model PATH")
     cfg = config_from_args(args, {"runtime.clock": "lockstep"} if args.lockstep else None)

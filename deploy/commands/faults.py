@@ -1,0 +1,27 @@
+"""`fovguard faults`: the fault campaign of the distributed runtime (network namespaces; root)."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "faults"
+HELP = ("cut, restart and kill the processes of a 3-robot chain in network namespaces; write DIR/faults.json, "
+        "faults.md and faults.png (needs root and iproute2)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--quick", action="store_true", help="the shorter half of the campaign (cuts of 1 and 3 s)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.errors import UsageError, out_dir
+    from deploy.faults import Hosts, run_campaign
+
+    why = Hosts.available()
+    if why:
+        raise UsageError(why)
+    out = out_dir(args.out)
+    run_campaign(out, args.quick, progress=lambda line: print(line, flush=True))
+    print(f"wrote {out / 'faults.md'}, {out / 'faults.png'}")
+    return 0
