@@ -28,7 +28,6 @@ is caught, counted in `Bus.handler_errors` and reported once on stderr.
 from __future__ import annotations
 
 import json
-import re
 import sys
 import threading
 import time
@@ -56,7 +55,6 @@ STREAM_QOS: dict[str, tuple[zenoh.Priority, bool]] = {
     "diag": (zenoh.Priority.DATA, False),
 }
 DEFAULT_QOS = (zenoh.Priority.DATA_LOW, False)  # stats and anything else
-_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):[0-9]{1,5}([?#].*)?$")
 
 
 class Keys:
@@ -121,10 +119,6 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"],
         zenoh_mode, listen = "router", listen or [cfg.hub]
     else:
         zenoh_mode, connect, listen = "client", connect or [cfg.hub], []
-    for e in (*listen, *connect):
-        m = _ENDPOINT.match(e)
-        if m is None or int(e.rsplit(":", 1)[1].split("?")[0].split("#")[0]) > 65535:
-            raise ConfigError(f"bus: bad endpoint {e!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/10.0.0.1:7447")
     if security is not None:
         listen, connect = _tls_endpoints(listen), _tls_endpoints(connect)
     lease = cfg.lease_ms

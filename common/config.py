@@ -7,12 +7,14 @@ so a typo in a TOML file is an error that names the key instead of a silently ig
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})([?#].*)?$")
 MlpPrecision = Literal["fp32", "int8", "int4"]  # the bearing MLP's weights at inference (agents/perception/bearing.py)
 
 
@@ -236,6 +238,15 @@ class BusConfig(_Model):
     listen: tuple[str, ...] = Field((), description="the simulator's listen endpoints in hub mode, e.g. tcp/0.0.0.0:7447")
     connect: tuple[str, ...] = Field((), description="endpoints the other processes connect to (the hub or the router)")
     multicast_scouting: bool = False
+
+    @field_validator("hub", "listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: str | tuple[str, ...]) -> str | tuple[str, ...]:
+        for e in (v,) if isinstance(v, str) else v:
+            m = _ENDPOINT.match(e)
+            if m is None or int(m.group(3)) > 65535:
+                raise ValueError(f"bad endpoint {e!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/10.0.0.1:7447")
+        return v
     run: str = Field("default", pattern=r"^[A-Za-z0-9_\-]{1,64}$", description="key prefix fovguard/<run>/...")
     lease_ms: int = Field(1000, ge=200, le=60000, description="Zenoh lease: a silent peer is dropped after it")
 

@@ -263,3 +263,10 @@ def test_eval_bound_refuses_a_dataset_it_cannot_re_render(tmp_path, good, key, v
     config.write_text("[estimator]\nimage_size_px = 8\n")  # the test datasets' image size
     refused(["eval", "--data", data, "--model", good[1], "--bound", "--config", config, "--json"],
             data / "meta.json", key)
+
+
+def test_bad_endpoints_are_refused_before_any_session(tmp_path):
+    """`agent --connect tcp/nonsense` waited for ever; a robot's --listen was silently ignored."""
+    refused(["agent", "--id", "0", "--estimator", "oracle", "--insecure", "--connect", "tcp/nonsense"], "tcp/nonsense")
+    refused(["sim", "--robots", "2", "--insecure", "--listen", "tcp/127.0.0.1:99999"], "tcp/127.0.0.1:99999")
+    refused(["agent", "--id", "0", "--estimator", "oracle", "--insecure", "--listen", "tcp/127.0.0.1:7447"], "--listen")
