@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import zenoh  # noqa: E402
 
-from common.bus import Bus, Keys  # noqa: E402
+from common.bus import Bus, Keys, session_config  # noqa: E402
 from common.config import BusConfig  # noqa: E402
 from common.messages import Camera, Clock, CmdVel, Odom, State, Truth, new_incarnation  # noqa: E402
 from common.security import SessionSecurity, Topology, load_identity, session_security  # noqa: E402
@@ -230,6 +230,38 @@ def test_a_peer_without_a_certificate_cannot_connect(secure, keys, tmp_path):
 
 
 # -- 2. a stolen key of robot 2 against robot 1, loopback -------------------------------------------
+@pytest.mark.parametrize("leaky_egress", [False, True])
+def test_a_stolen_key_acts_as_its_role_only_and_ingress_alone_holds(leaky_egress, keys):
+    """Robot 2's key puts robot 2's cmd_vel (the threat model's limit) but not robot 1's; with the sim's
+    subscriber declaration let out to robot 2 (leaky_egress), the sim's ingress rule alone still refuses it."""
+    run, port = f"role{os.getpid()}{int(leaky_egress)}", _port()
+    cfg = BusConfig(run=run, hub=f"tcp/127.0.0.1:{port}")
+    k = Keys(run)
+    z = session_config(cfg, "hub", session_security(keys, k, Topology("sim", 3)))
+    if leaky_egress:
+        acl = json.loads(z.get_json("access_control"))
+        acl["rules"].append({"id": "leak", "messages": ["declare_subscriber"], "flows": ["egress"],
+                             "permission": "allow", "key_exprs": [f"fovguard/{run}/**"]})
+        next(p for p in acl["policies"] if p["subjects"] == ["robot-2"])["rules"].append("leak")
+        z.insert_json5("access_control", json.dumps(acl))
+    sim = zenoh.open(z)
+    got = {1: 0, 2: 0}
+    try:
+        for i in (1, 2):
+            sim.declare_subscriber(k.cmd_vel(i), lambda _s, i=i: got.__setitem__(i, got[i] + 1))
+        with Bus(cfg, "node", "robot/2", security=session_security(keys, k, None, "robot-2")) as att:
+            time.sleep(1.0)
+            for n in range(30):
+                att.publish(k.cmd_vel(1), CmdVel(1, n, 0.0, 0.0, ATTACK_W))
+                att.publish(k.cmd_vel(2), CmdVel(2, n, 0.0, 0.0, ATTACK_W))
+                time.sleep(0.01)
+            _wait(lambda: got[2] >= 30, 3.0)
+    finally:
+        sim.close()
+    assert got == {1: 0, 2: 30}
+
+
+
 def _counters(m: dict) -> tuple[int, int]:
     """(states robot 1 took into its leader link, states robot 0 published)."""
     c = m["counters"]
