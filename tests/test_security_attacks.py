@@ -317,9 +317,8 @@ def test_robot_2s_key_across_network_namespaces(secure, hosts, tmp_path):
     hub = f"tcp/{SIM_IP}:7447"
     cmds = {"sim": [*py, "sim", "--robots", "3", "--duration", "4", "--listen", hub, *common]}
     for k in range(3):
-        ns, ip = hosts[f"r{k}"]
         cmds[f"r{k}"] = [*py, "agent", "--id", str(k), *(["--leader", str(k - 1)] if k else []), "--estimator",
-                         "oracle", "--connect", hub, "--listen", f"tcp/{ip}:7447", *common]
+                         "oracle", "--connect", hub, *common]
     me = [sys.executable, str(Path(__file__).resolve())]
     helper = ["--connect", hub, "--run", run, *(["--keys", str(keys)] if secure else [])]
     cmds["attacker"] = [*me, "attack", *helper, "--out", str(tmp_path / "attack.json")]
