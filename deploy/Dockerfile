@@ -65,8 +65,8 @@ RUN rerun analytics disable \
  && python3 -c "import agents, common, deploy, sim, torch, zenoh, pybullet, cv2, rerun" \
  && fovguard --help >/dev/null
 
-# The bearing model and the runs' outputs live on volumes (a named volume starts with this
-# directory's owner, the fovguard user); the compose `model` service prepares /models.
-VOLUME ["/models", "/runs"]
+# The bearing model and the runs' outputs go to /models and /runs: mount volumes there (a new
+# named volume takes the directory's owner, the fovguard user); compose's `model` service fills /models.
+LABEL org.opencontainers.image.title=fovguard
 ENTRYPOINT ["fovguard"]
 CMD ["--help"]

@@ -30,8 +30,8 @@ die() { log "FAIL: $*"; exit 1; }
 apt_install() {  # apt_install PACKAGE...: Debian packages, when we may
   [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null || die "need root and apt-get to install $*"
   log "installing $* (apt)"
-  if [ ! -e "$STATE/.apt-updated" ]; then apt-get update -qq && touch "$STATE/.apt-updated"; fi
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null || die "apt-get install $* failed"
+  if [ ! -e "$STATE/.apt-updated" ]; then apt-get update -qq >>"$OUT/apt.log" 2>&1 && touch "$STATE/.apt-updated"; fi
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >>"$OUT/apt.log" 2>&1 || die "apt-get install $* failed (see $OUT/apt.log)"
 }
 mkdir -p "$STATE" "$OUT"
 rm -f "$STATE/.apt-updated"
@@ -41,7 +41,7 @@ command -v podman >/dev/null || apt_install podman
 PC=$BIN/podman-compose
 if ! "$PC" version 2>/dev/null | grep -Eq 'podman-compose version 1\.([1-9]|[1-9][0-9])\.'; then
   log "installing podman-compose 1.6.0 (PyPI) into $BIN"
-  "$BIN/pip" install --quiet podman-compose==1.6.0
+  "$BIN/pip" install --quiet podman-compose==1.6.0 2>&1 | { grep -v "^WARNING: Location" || true; }
 fi
 
 # --- 2. containers.conf: default ulimits within this machine's hard limits -----------------------
@@ -64,7 +64,7 @@ if ! podman image exists "$BASE" && ! timeout 300 podman pull -q "$BASE" >/dev/n
   if ! podman image exists "$BASE"; then
     command -v debootstrap >/dev/null || apt_install debootstrap
     mirror=$(grep -hoE '^(URIs:|deb) +https?://[^ ]+/debian/?( |$)' /etc/apt/sources.list /etc/apt/sources.list.d/* 2>/dev/null \
-             | awk '{print $2}' | head -1)
+             | awk '{print $2}' | head -1 || true)
     mirror=${mirror:-http://deb.debian.org/debian}
     log "debootstrap --variant=minbase bookworm from $mirror"
     rm -rf "$STATE/rootfs"
@@ -118,6 +118,7 @@ log "building $FOVGUARD_IMAGE from deploy/Dockerfile on $BASE (log: $OUT/build.l
 "${PCP[@]}" --podman-build-args="${BUILD_ARGS[*]}" build model > "$OUT/build.log" 2>&1 \
   || { tail -25 "$OUT/build.log"; die "the image build failed (see $OUT/build.log)"; }
 podman image exists "$FOVGUARD_IMAGE" || die "the build did not produce $FOVGUARD_IMAGE"
+podman image prune -f --filter label=org.opencontainers.image.title=fovguard >/dev/null || true  # earlier builds' leftovers
 log "image $FOVGUARD_IMAGE: $(podman image inspect --format '{{.Size}}' "$FOVGUARD_IMAGE" | awk '{printf "%.2f GB", $1/1e9}')"
 
 # --- 6. the router image: pulled, else a stand-in ------------------------------------------------
