@@ -1,6 +1,6 @@
 """The robot's transport-free core: one step turns a frame, the robot's own odometry and the
 latest leader state into a command with diagnostics. The processes (agents/node.py) and the
-kinematic chain (sim/kinematic.py) both drive these classes, so there is one control path.
+kinematic chain (deploy/kinematic.py) both drive these classes, so there is one control path.
 
 Frames and units: world-frame headings [rad], body-frame commands u = [v m/s, omega rad/s],
 times in the run's clock [s].
@@ -19,7 +19,7 @@ from agents.control.formation import FormationController
 from agents.perception.estimate import Estimator, PerceptionEstimate
 from common.config import FovguardConfig
 from common.geometry import Pose, alpha_from_bearing, wrap_angle
-from sim.scenario import OvalRoute, RouteFollower, StageSchedule
+from common.mission import OvalRoute, RouteFollower, StageSchedule
 
 
 @dataclass(frozen=True)

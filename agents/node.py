@@ -41,9 +41,9 @@ from common.config import FovguardConfig
 from common.geometry import PairState, Pose, pair_state
 from common.link import LinkImpairment
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth, new_incarnation
-from deploy.recording import Recorder
-from sim.scenario import OvalRoute
-from sim.unicycle import clip_command
+from common.recording import Recorder
+from common.mission import OvalRoute
+from common.unicycle import clip_command
 
 STATS_PERIOD_S = 0.5
 WAKE_S = 0.1  # the loop looks at its clocks at least this often [s]

@@ -134,7 +134,7 @@ def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun
     """The simulator process: wait for the robots, run the mission, announce 'done'."""
     topology = Topology("sim", robots, truth_for_robots=cfg.security.truth_to_robots)
     security = bus_security(cfg, topology, "fovguard sim")
-    from deploy.recording import Recorder
+    from common.recording import Recorder
     from sim.node import SimNode, percentiles
 
     stop = stop_on_signals()
@@ -167,8 +167,8 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
     topology = Topology("robot", robot=robot, leader=leader, truth_for_robots=oracle)
     security = bus_security(cfg, topology, f"fovguard agent {robot}")
     from agents.node import AgentNode
-    from deploy.recording import Recorder
-    from sim.scenario import OvalRoute
+    from common.recording import Recorder
+    from common.mission import OvalRoute
 
     stop = stop_on_signals()
     route = OvalRoute(cfg.scenario.route_straight_m, cfg.scenario.route_radius_m)
@@ -243,7 +243,7 @@ class RunRecord:
             stamps = sorted(self.truth)
             truth = [self.truth[t] for t in stamps]
             diag = dict(self.diag)
-        from sim.scenario import StageSchedule
+        from common.mission import StageSchedule
 
         sched = StageSchedule.from_config(cfg.scenario)
         P = self.n - 1
@@ -422,7 +422,7 @@ class Launcher:
 
 def launch(args: argparse.Namespace) -> dict:
     """Run a local chain; writes DIR/metrics.json, DIR/pairs.png, DIR/run.rrd and returns the metrics."""
-    from deploy.recording import merge_parts
+    from common.recording import merge_parts
     from sim.metrics import compute_metrics
     from sim.plots import plot_pairs
 

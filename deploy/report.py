@@ -205,7 +205,7 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
            f"oval track {_fmt(mae_oval, 2)} deg, outdoor night {_fmt(mae_out, 2)} deg.", ""]
 
     # 4: temporal filter on one rendered drive.
-    from agents.perception.drive import filter_figure
+    from deploy.drive import filter_figure
 
     drive = filter_figure(str(model), cfg, "oval", plan.drive_frames, str(out / "fig_filter.png"))
     md += ["## 4. Temporal filter", "", "![filter](fig_filter.png)", "",

@@ -4,7 +4,7 @@ Each tick k (t = k dt, simulation seconds) the node publishes, in this order, ev
 odometry (world-frame pose and the command it executed, on odometry ticks), the ground truth
 (own key, for logging, metrics and the explicit oracle only), and the followers' camera frames
 (RGB + depth stamped t, on camera ticks). Then it moves every robot over dt with the latest
-command it received, clipped to the actuator box (sim.unicycle); a robot whose latest command
+command it received, clipped to the actuator box (common.unicycle); a robot whose latest command
 answers a stamp older than cmd_timeout_s is stopped.
 
 Clocks: realtime paces tick k to wall time start + k dt (a late tick is not skipped, it shows in
@@ -36,9 +36,9 @@ from common.bus import Bus
 from common.config import FovguardConfig
 from common.geometry import Pose
 from common.messages import Camera, Clock, CmdVel, Odom, Stats, Truth, new_incarnation
-from deploy.recording import Recorder
+from common.recording import Recorder
 from sim.truth import pair_states
-from sim.unicycle import clip_command, integrate_unicycle
+from common.unicycle import clip_command, integrate_unicycle
 from sim.world import World
 
 

@@ -1,7 +1,7 @@
 """A pybullet world with a chain of camera-equipped robots, rendered headless on the CPU.
 
 Robot 0 leads robot 1, robot i-1 leads robot i. Robots are moved kinematically: set_poses
-(world-frame poses) or step (commands through sim.unicycle's actuator clip and exact arc);
+(world-frame poses) or step (commands through common.unicycle's actuator clip and exact arc);
 there is no physics stepping. Each World owns its own pybullet DIRECT client, so several can
 live in one process. Robots feed the bearing MLP with frames rendered at
 cfg.camera.mlp_width_px x mlp_height_px (render(i, w, h)), the resolution datasets use.
@@ -22,8 +22,8 @@ from common.geometry import Pose
 from sim import plane_guard
 from sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
 from sim.robot import build_robot, faces_at, hide, place
-from sim.scenario import OvalRoute, start_poses
-from sim.unicycle import clip_command, integrate_unicycle
+from common.mission import OvalRoute, start_poses
+from common.unicycle import clip_command, integrate_unicycle
 from sim.worlds import build_world
 from sim.worlds.scene import Builder, WorldSpec
 

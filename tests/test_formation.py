@@ -7,7 +7,7 @@ import numpy as np
 from agents.control.formation import FormationController
 from common.config import ControllerConfig
 from common.geometry import Pose, PairState, follower_pose_for, pair_state, wrap_angle
-from sim.unicycle import integrate_unicycle
+from common.unicycle import integrate_unicycle
 
 
 def test_errors_decay_at_the_controller_gains():

@@ -10,9 +10,9 @@ import pytest
 
 from common.config import FovguardConfig, load_config
 from common.geometry import pair_state, wrap_angle
-from sim.kinematic import run_chain
+from deploy.kinematic import run_chain
 from sim.metrics import compute_metrics
-from sim.scenario import OvalRoute, initial_chain
+from common.mission import OvalRoute, initial_chain
 
 CFG = FovguardConfig()
 
@@ -127,7 +127,7 @@ def test_chain_starts_on_the_route_at_the_spacing(n):
 
 
 def test_plots_show_only_the_stages_a_run_reached():
-    from sim.scenario import StageSchedule
+    from common.mission import StageSchedule
 
     schedule = StageSchedule.from_config(FovguardConfig().scenario)  # stages of 20, 20 and 30 s
     assert schedule.spans_until(70.0) == [(0.0, 20.0), (20.0, 40.0), (40.0, 70.0)]

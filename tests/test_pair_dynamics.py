@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from agents.control.formation import g_inverse, g_matrix, pair_rates
 from common.geometry import Pose, follower_pose_for, pair_state, wrap_angle, PairState
-from sim.unicycle import integrate_unicycle
+from common.unicycle import integrate_unicycle
 
 D = 0.1
 angles = st.floats(-math.pi, math.pi)

@@ -14,7 +14,7 @@ import pytest
 
 from agents.perception.distance import (DistanceEstimator, Intrinsics, ScaledTracker, box_range, detect_leader,
                                         inner_box, sigma_clipped_mean)
-from agents.perception.drive import DriveSpec, drive, drive_scores
+from deploy.drive import DriveSpec, drive, drive_scores
 from agents.perception.temporal import TemporalFilter
 from common.config import load_config
 from common.geometry import PairState, Pose, follower_pose_for, pair_state

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.perception.drive import DriveSpec, drive, drive_scores, drive_states
+from deploy.drive import DriveSpec, drive, drive_scores, drive_states
 from agents.perception.estimate import PerceptionEstimate
 from agents.perception.estimator import LearnedEstimator
 from agents.perception.mlp import BearingMLP

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from agents.perception.bearing import INT4_GROUP, BearingEstimator, Int4Linear
-from agents.perception.evaluate import evaluate, scores
+from deploy.evaluate import evaluate, scores
 from agents.perception.mlp import BearingMLP
 from agents.perception.model_io import ModelError, load_model, save_model, settings_from_config
 from agents.perception.train import TrainOptions, train

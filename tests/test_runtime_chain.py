@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy.recording import verify
+from common.recording import verify
 
 SHORT = """
 [[scenario.stages]]

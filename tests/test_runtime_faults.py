@@ -15,7 +15,7 @@ from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
 from deploy.cpu_latency import DEVICE
-from deploy.recording import verify
+from common.recording import verify
 
 SHORT = """
 [camera]

@@ -108,7 +108,7 @@ def _reproducer() -> dict:
     from common.config import FovguardConfig
     from common.geometry import Pose, pair_state
     from sim.robot import LENGTH_M
-    from sim.unicycle import integrate_unicycle
+    from common.unicycle import integrate_unicycle
     from sim.world import World
 
     cfg = FovguardConfig()

@@ -10,7 +10,7 @@ import pytest
 from common.config import load_config
 from common.geometry import Pose
 from common.labels import BearingClasses
-from sim.scenario import start_poses
+from common.mission import start_poses
 from sim.truth import frame_truth
 from sim.world import World, min_visible_px
 

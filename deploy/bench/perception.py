@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> dict:
     import torch
 
     from agents.perception.bearing import BearingEstimator
-    from agents.perception.drive import DriveSpec, drive_states
+    from deploy.drive import DriveSpec, drive_states
     from agents.perception.estimate import TIMED_PARTS
     from agents.perception.estimator import LearnedEstimator
     from common.config import MlpPrecision, load_config

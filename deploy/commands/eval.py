@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         out_file(args.plot, "--plot")
         if not Path(args.plot).parent.is_dir():
             raise UsageError(f"--plot: no directory {Path(args.plot).parent}")
-    from agents.perception.evaluate import evaluate, plot_by_distance, silhouette_bound  # torch: after the checks
+    from deploy.evaluate import evaluate, plot_by_distance, silhouette_bound  # torch: after the checks
 
     try:
         result = evaluate(args.model, args.data, precision=args.precision, limit=args.limit)

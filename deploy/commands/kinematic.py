@@ -9,7 +9,7 @@ from common.config import load_config
 from common.messages import MAX_ROBOTS
 from deploy.cli import UsageError
 from deploy.errors import out_dir
-from sim.kinematic import run_chain
+from deploy.kinematic import run_chain
 from sim.metrics import compute_metrics
 from sim.plots import plot_pairs
 

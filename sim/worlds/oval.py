@@ -14,7 +14,7 @@ import numpy as np
 
 from common.config import FovguardConfig
 from sim.camera import Lighting
-from sim.scenario import OvalRoute
+from common.mission import OvalRoute
 from sim.worlds import textures as tx
 from sim.worlds.scene import Builder, Footprints, WorldSpec, route_frame
 

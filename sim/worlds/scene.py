@@ -20,7 +20,7 @@ from sim.camera import Lighting
 from sim.plane_guard import box_faces
 
 MAX_SHAPES_PER_BODY = 16  # pybullet keeps no more visual shapes in one createVisualShapeArray
-from sim.scenario import OvalRoute
+from common.mission import OvalRoute
 
 
 @dataclass

@@ -2,7 +2,7 @@
 placed at a smoothly varying (L, alpha, phi) from it, every frame is rendered and estimated.
 
 Ground truth (the poses) is used only to place the robots and to score; the estimators see
-the rendered RGB-D frames. `python -m agents.perception.drive --model M --env oval --png P`
+the rendered RGB-D frames. `python -m deploy.drive --model M --env oval --png P`
 prints the scores as JSON and draws the paper's filter figure (true, raw and filtered phi and
 L against time).
 """

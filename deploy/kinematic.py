@@ -18,8 +18,8 @@ from agents.perception.oracle import OracleEstimator
 from common.config import FovguardConfig
 from common.geometry import Pose, pair_state
 from common.link import LinkImpairment
-from sim.scenario import OvalRoute, start_poses
-from sim.unicycle import clip_command, integrate_unicycle
+from common.mission import OvalRoute, start_poses
+from common.unicycle import clip_command, integrate_unicycle
 
 
 @dataclass
