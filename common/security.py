@@ -4,7 +4,7 @@ generated from the chain topology (the shape of ROS 2 rmw_zenoh's security tools
 Every process holds a key and a certificate of the run's CA whose common name is its role (`sim`,
 `robot-<i>`, `launcher`, `router`; made by `fovguard keys`, deploy/keys.py). Links are TLS only, both
 ends present a certificate of that CA, and each process's Zenoh `access_control` (default deny,
-ingress and egress) allows exactly the flows of the topology, keyed by the remote's common name:
+ingress and egress) allows exactly the flows of the topology (`flows`), by the remote's common name:
 
 - robot i puts its own cmd_vel (to the sim), state (to its follower robot-<i+1>), diag and stats
   (to the launcher) and its liveliness token alive/robot/<i>; it receives its own odometry, camera
@@ -15,8 +15,10 @@ ingress and egress) allows exactly the flows of the topology, keyed by the remot
 
 A subscriber declaration is allowed from the same peers the data may go to, so a publisher never
 learns of (or routes to) a reader the policy does not name; the ingress rules refuse what gets through
-anyway. In peer mode every process enforces this on its own links; in client mode the remote of every
-client is the router, whose configuration (`router_config`) carries the whole table by common name.
+anyway. Every link of a Zenoh client goes to its router, so a client's policy (`access_control`) names
+the router only; the router's names every publisher and reader: the simulator's session in hub mode
+(`hub_acl`: its own flows and those it forwards, robot to follower and robots to the launcher) or the
+separate router of client mode (`router_config`, written by `fovguard keys`).
 The remote's name is not verified against the address it was reached at (`verify_name_on_connect`
 false): a certificate of the run's CA is the identity, and the ACL grants it only its own role's flows.
 """
@@ -210,12 +212,11 @@ def _acl(g: _Grants) -> dict:
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def access_control(keys: Keys, t: Topology, via: str | None = None) -> dict:
-    """This process's `access_control`: its flows by the remote's common name, or all with `via` (the router
-    every link of a Zenoh client goes to)."""
+def access_control(keys: Keys, t: Topology, via: str) -> dict:
+    """The `access_control` of process t as a Zenoh client: all its flows, with `via` (its router's common name)."""
     g: _Grants = defaultdict(lambda: defaultdict(set))
     for f in flows(keys, t):
-        _grant_flow(g, f, via or f.remote)
+        _grant_flow(g, f, via)
     return _acl(g)
 
 
@@ -277,12 +278,15 @@ class SessionSecurity:
     topology: Topology | None
 
     def acl(self, zenoh_mode: str, upstream: str) -> dict:
-        """The process's access control as a Zenoh `zenoh_mode` session ('client': every link goes to `upstream`)."""
+        """The process's access control as a Zenoh `zenoh_mode` session: the hub's as the router, else a
+        client's, every link of which goes to `upstream`."""
         if self.topology is None:
             raise ConfigError("security: no topology, no access control")
         if zenoh_mode == "router":
             return hub_acl(self.keys, self.topology)
-        return access_control(self.keys, self.topology, upstream if zenoh_mode == "client" else None)
+        if zenoh_mode != "client":
+            raise ConfigError(f"security: no policy for a Zenoh {zenoh_mode} session")
+        return access_control(self.keys, self.topology, upstream)
 
     def config_entries(self, zenoh_mode: str, upstream: str) -> dict[str, str]:
         """zenoh.Config paths -> JSON values."""

@@ -199,10 +199,8 @@ def test_a_peer_without_a_certificate_cannot_connect(secure, keys, tmp_path):
     stop = threading.Event()
     with Bus(cfg, "hub", "sim", security=sec) as sim:
         def tick() -> None:
-            k = 0
             while not stop.is_set():
-                sim.publish(sim.keys.clock(), Clock(k, k * DT, "running", "realtime", 1))
-                k += 1
+                sim.put_raw(sim.keys.clock(), b"tick")  # the key matters here, not the message
                 time.sleep(0.02)
 
         threading.Thread(target=tick, daemon=True).start()
@@ -287,7 +285,8 @@ def test_robot_2s_key_cannot_drive_robot_1_or_forge_its_leader(secure, keys, tmp
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert res["sent"]["cmd_vel"] > 200 and res["sent"]["state"] > 200, res  # it attacked through the whole run (robot 2's key reads the clock)
+    # it attacked through the whole run (robot 2's key reads the clock)
+    assert res["sent"]["cmd_vel"] > 200 and res["sent"]["state"] > 200, res
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     poses = np.load(tmp_path / "out" / "record.npz")["poses"]
     hijacked = hijacked_ticks(poses)

@@ -19,7 +19,7 @@ from cryptography.x509.oid import NameOID
 from common.bus import Bus, Keys, session_config
 from common.config import BusConfig, ConfigError, load_config
 from common.messages import CmdVel
-from common.security import (Identity, Topology, access_control, hub_acl, load_identity, roles, router_config,
+from common.security import (Identity, Topology, access_control, flows, hub_acl, load_identity, roles, router_config,
                              session_security)
 from deploy.errors import UsageError
 from deploy.keys import make_keys
@@ -137,41 +137,46 @@ def test_a_bad_keys_directory_is_refused_in_one_line(keys, tmp_path):
         load_identity(d, "robot-2")
 
 
-def test_robot_policy_is_default_deny_and_names_only_its_own_keys():
-    acl = access_control(K, Topology("robot", robot=1, leader=0))
+def _by_remote(t: Topology) -> dict[tuple[str, str], set[str]]:
+    """(remote, 'out'|'in') -> the keys process t puts to / receives from that remote (data flows)."""
+    out: dict[tuple[str, str], set[str]] = {}
+    for f in flows(K, t):
+        if f.kind == "data":
+            out.setdefault((f.remote, f.direction), set()).add(f.key)
+    return out
+
+
+def test_robot_flows_and_policy_name_only_its_own_keys():
+    f = _by_remote(Topology("robot", robot=1, leader=0))
+    assert f == {("sim", "in"): {K.camera(1), K.odom(1), K.clock()},  # no truth without the oracle
+                 ("sim", "out"): {K.cmd_vel(1)}, ("robot-0", "in"): {K.state(0)},  # its leader's, from it only
+                 ("robot-2", "out"): {K.state(1)}, ("launcher", "out"): {K.diag(1), K.stats("robot/1")}}
+    acl = access_control(K, Topology("robot", robot=1, leader=0), "sim")  # a client of the hub
     assert acl["enabled"] and acl["default_permission"] == "deny"
     g = _granted(acl)
-    puts_out = set().union(*(v for (s, f, m), v in g.items() if f == "egress" and m == "put"))
-    assert puts_out == {K.cmd_vel(1), K.state(1), K.diag(1), K.stats("robot/1")}
-    assert g[("sim", "egress", "put")] == {K.cmd_vel(1)}
-    assert g[("sim", "ingress", "put")] == {K.camera(1), K.odom(1), K.clock()}  # no truth without the oracle
-    assert g[("robot-0", "ingress", "put")] == {K.state(0)}  # its leader's state, from its leader only
-    puts_in = set().union(*(v for (s, f, m), v in g.items() if f == "ingress" and m == "put"))
-    assert puts_in == {K.camera(1), K.odom(1), K.clock(), K.state(0)}
-    assert g[("robot-2", "egress", "put")] == {K.state(1)}  # its state, to its follower only
-    assert ("robot-2", "ingress", "put") not in g and ("robot-0", "egress", "put") not in g
-    assert set().union(*(v for (s, f, m), v in g.items() if m == "liveliness_token" and f == "egress")) == \
-        {K.alive("robot/1")}
-    oracle = _granted(access_control(K, Topology("robot", robot=1, leader=0, truth_for_robots=True)))
-    assert oracle[("sim", "ingress", "put")] == {K.camera(1), K.odom(1), K.clock(), K.truth()}
-    leader = _granted(access_control(K, Topology("robot", robot=0)))
-    assert leader[("sim", "ingress", "put")] == {K.odom(0), K.clock()}  # robot 0 has no camera stream
+    assert {s for (s, _, _) in g} == {"sim"}
+    assert g[("sim", "egress", "put")] == {K.cmd_vel(1), K.state(1), K.diag(1), K.stats("robot/1")}
+    assert g[("sim", "ingress", "put")] == {K.camera(1), K.odom(1), K.clock(), K.state(0)}
+    assert g[("sim", "egress", "liveliness_token")] == {K.alive("robot/1")}
+    oracle = _by_remote(Topology("robot", robot=1, leader=0, truth_for_robots=True))
+    assert oracle[("sim", "in")] == {K.camera(1), K.odom(1), K.clock(), K.truth()}
+    leader = _by_remote(Topology("robot", robot=0))
+    assert leader[("sim", "in")] == {K.odom(0), K.clock()} and ("robot-1", "out") in leader  # no camera stream
 
 
-def test_sim_and_launcher_policies_follow_the_topology():
-    g = _granted(access_control(K, Topology("sim", 3)))
+def test_sim_and_launcher_flows_follow_the_topology():
+    f = _by_remote(Topology("sim", 3))
     for i in range(3):
-        assert g[(f"robot-{i}", "ingress", "put")] == {K.cmd_vel(i)}  # robot i's commands, from robot i only
-        assert g[(f"robot-{i}", "egress", "put")] == {K.camera(i), K.odom(i), K.clock()}
-    assert g[("launcher", "egress", "put")] == {K.truth(), K.stats("sim")}
-    assert ("launcher", "ingress", "put") not in g
-    la = _granted(access_control(K, Topology("launcher", 3)))
-    assert not any(f == "egress" and m == "put" for (s, f, m) in la)  # the launcher only listens
-    assert la[("robot-2", "ingress", "put")] == {K.diag(2), K.stats("robot/2")}
+        assert f[(f"robot-{i}", "in")] == {K.cmd_vel(i)}  # robot i's commands, from robot i only
+        assert f[(f"robot-{i}", "out")] == {K.camera(i), K.odom(i), K.clock()}
+    assert f[("launcher", "out")] == {K.truth(), K.stats("sim")} and ("launcher", "in") not in f
+    la = _by_remote(Topology("launcher", 3))
+    assert not any(d == "out" for (_, d) in la)  # the launcher only listens
+    assert la[("robot-2", "in")] == {K.diag(2), K.stats("robot/2")}
     with pytest.raises(ConfigError):
-        access_control(K, Topology("sim"))
+        flows(K, Topology("sim"))
     with pytest.raises(ConfigError, match="chain: robot 2 follows robot 1"):
-        access_control(K, Topology("robot", robot=2, leader=0))
+        flows(K, Topology("robot", robot=2, leader=0))
 
 
 def test_client_mode_names_only_the_router_and_the_router_names_every_role():
@@ -255,8 +260,9 @@ def test_router_config_is_accepted_by_zenoh_and_routes_clients(keys):
     router = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
     try:
         c = BusConfig(run="t", mode="client", connect=(f"tls/127.0.0.1:{port}",))
+        robot = session_security(keys, K, Topology("robot", robot=1, leader=0))
         with (Bus(c, "hub", "sim", security=session_security(keys, K, Topology("sim", 2))) as sim,
-              Bus(c, "node", "robot/1", security=session_security(keys, K, Topology("robot", robot=1, leader=0))) as r1):
+              Bus(c, "node", "robot/1", security=robot) as r1):
             got = []
             sim.subscribe(K.cmd_vel(1), CmdVel, got.append)
             time.sleep(0.5)

@@ -161,7 +161,8 @@ def _security_cost(runs: dict[bool, list[dict]]) -> dict:
         p99 = [m["e2e_ms"]["p99"] for m in ms if m["e2e_ms"]["p99"] is not None]
         side["secure" if secure else "insecure"] = {
             "e2e_p50_ms": statistics.median(p50) if p50 else None,
-            "e2e_p99_ms": statistics.median(p99) if p99 else None, "runs": [{**m["e2e_ms"], "completed": m["completed"]} for m in ms],
+            "e2e_p99_ms": statistics.median(p99) if p99 else None,
+            "runs": [{**m["e2e_ms"], "completed": m["completed"]} for m in ms],
             "fov_violation_steps": [[p["fov_violation_steps"] for p in m["pairs"]] for m in ms]}
     out = dict(side)
     for q in ("p50", "p99"):
