@@ -58,7 +58,8 @@ def test_compose_file_validates_and_has_the_chain():
 
 def test_compose_variables_point_images_elsewhere_and_shorten_the_run():
     """What an air-gapped site and `make compose-test` set: image names, build args, a quick run."""
-    s = _compose_config(FOVGUARD_IMAGE="registry.example/fovguard:1", FOVGUARD_ZENOH_IMAGE="registry.example/zenoh:1.10.0",
+    s = _compose_config(FOVGUARD_IMAGE="registry.example/fovguard:1",
+                        FOVGUARD_ZENOH_IMAGE="registry.example/zenoh:1.10.0",
                         FOVGUARD_BASE_IMAGE="registry.example/python:3.11-slim", FOVGUARD_TORCH_INDEX_URL="",
                         FOVGUARD_DATASET_N="400", FOVGUARD_TRAIN_EPOCHS="1", FOVGUARD_DURATION="5",
                         FOVGUARD_CLOCK="lockstep", FOVGUARD_ROUTER_PORT="127.0.0.1:17447")["services"]
@@ -78,7 +79,8 @@ def test_compose_variables_point_images_elsewhere_and_shorten_the_run():
 def test_dockerfile_hides_no_failure_and_runs_as_a_user():
     text = (ROOT / "deploy" / "Dockerfile").read_text()
     assert "|| true" not in text and "; true" not in text
-    assert "ARG BASE_IMAGE=python:3.11-slim" in text and "ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu" in text
+    assert "ARG BASE_IMAGE=python:3.11-slim" in text
+    assert "ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu" in text
     assert [ln for ln in text.splitlines() if ln.startswith("USER ")][-1] == "USER fovguard"  # the final stage's user
 
 
