@@ -21,7 +21,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from common.bus import Keys
-from common.security import CA_CERT, ROUTER, load_identity, roles, router_config
+from common.security import CA_CERT, ROUTER, Identity, load_identity, roles, router_config
 from deploy.errors import UsageError
 
 CA_KEY = "ca.key"
@@ -117,7 +117,7 @@ def write_router_config(out: str | Path, robots: int, run: str, keys_at: str | N
     ident = load_identity(d, ROUTER)
     if keys_at is not None:
         at = Path(keys_at)
-        ident = type(ident)(ident.role, at / CA_CERT, at / f"{ROUTER}.crt", at / f"{ROUTER}.key")
+        ident = Identity(ident.role, at / CA_CERT, at / f"{ROUTER}.crt", at / f"{ROUTER}.key")
     cfg = router_config(Keys(run), robots, ident, truth_for_robots=truth_for_robots)
     path = d / ROUTER_CONFIG
     _write(path, (json.dumps(cfg, indent=2) + "\n").encode(), 0o644)

@@ -99,9 +99,11 @@ def test_existing_keys_are_kept_without_force_and_replaced_with_it(tmp_path):
 
 
 def test_keys_cli_writes_a_set_and_refuses_bad_input_in_one_line(tmp_path):
-    res = _cli("keys", "--robots", 2, "--out", tmp_path / "k", "--run", "r1")
+    res = _cli("keys", "--robots", 2, "--out", tmp_path / "k", "--run", "r1", "--router-keys-at", "/keys")
     assert res.returncode == 0, res.stderr
-    assert json.loads(res.stdout)["router_config"].endswith("router.json5")
+    router = json.loads(Path(json.loads(res.stdout)["router_config"]).read_text())
+    assert router["transport"]["link"]["tls"]["listen_private_key"] == "/keys/router.key"  # where the router reads
+    assert Keys("r1").cmd_vel(1) in json.dumps(router["access_control"])
     assert (tmp_path / "k" / "robot-1.key").exists() and not (tmp_path / "k" / "robot-2.key").exists()
     (tmp_path / "file").write_text("x")
     for argv, words in [(["--robots", 2, "--out", tmp_path / "k"], "--force"),
