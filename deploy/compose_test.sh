@@ -79,7 +79,8 @@ export FOVGUARD_BASE_IMAGE=$BASE
 
 # The OCI runtime: Debian's crun refuses hybrid cgroup hierarchies; runc runs there.
 if ! podman run --rm --network none "$BASE" true 2>"$OUT/runtime.err"; then
-  grep -q 'runtime = "runc"' "$CONTAINERS_CONF" && die "containers do not start: $(tail -1 "$OUT/runtime.err")"
+  { [ "$CONTAINERS_CONF" != "$STATE/containers.conf" ] || grep -q 'runtime = "runc"' "$CONTAINERS_CONF"; } \
+    && die "containers do not start (CONTAINERS_CONF=$CONTAINERS_CONF): $(tail -1 "$OUT/runtime.err")"
   log "containers do not start with the default runtime ($(tail -1 "$OUT/runtime.err" | cut -c1-100)); using runc"
   command -v runc >/dev/null || apt_install runc
   printf '[engine]\nruntime = "runc"\n' >> "$CONTAINERS_CONF"
