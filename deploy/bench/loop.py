@@ -15,7 +15,8 @@
 3. security: the same run with mutual TLS and access control (the default) and with --insecure,
    alternated (insecure, secure, secure, insecure, ... over --pairs), the medians of each side's e2e
    p50 and p99 and their ratios (goals: p50 <= 1.10, p99 <= 1.20), and session_setup_ms: opening a
-   hub and a robot session until the first sample arrives, median of five, with TLS and with TCP.
+   hub and a robot session until the first sample arrives, median of five, with TLS and with TCP;
+   frame_tls_over_tcp: one camera frame's trip hub -> robot over TLS against TCP, interleaved as in 2.
    The reported run above is the last secure one.
 """
 
@@ -133,6 +134,39 @@ def session_setup_ms(secure: bool, reps: int = 5) -> dict:
     return {name: round(statistics.median(v), 2) for name, v in parts.items()}
 
 
+def tls_vs_tcp(payload: Camera, samples: int) -> dict:
+    """Median publish-to-handler latency [ms] of one camera frame from a hub to a robot over mutual TLS with
+    access control and over TCP, measured interleaved in this process (machine noise hits both alike)."""
+    with tempfile.TemporaryDirectory(prefix="fovguard-bench-tls-") as d:
+        make_keys(d, 2)
+        keys, buses, times = Keys("benchtls"), [], {True: [], False: []}
+        try:
+            pairs = {}
+            for secure in (True, False):
+                cfg = BusConfig(hub=f"tcp/127.0.0.1:{_free_port()}", run=keys.run)
+                hub, robot = Topology("sim", 2), Topology("robot", robot=1, leader=0)
+                tx = Bus(cfg, "hub", "sim", security=session_security(d, keys, hub) if secure else None)
+                rx = Bus(cfg, "node", "robot/1", security=session_security(d, keys, robot) if secure else None)
+                buses += [rx, tx]
+                got = threading.Event()
+                rx.subscribe(keys.camera(1), Camera, lambda _m, got=got: got.set())
+                pairs[secure] = (tx, got)
+            time.sleep(0.5)
+            for k in range(samples + 20):
+                for secure in ((True, False) if k % 2 else (False, True)):
+                    tx, got = pairs[secure]
+                    got.clear()
+                    t0 = time.perf_counter()
+                    tx.publish(keys.camera(1), payload)
+                    if got.wait(2.0) and k >= 20:  # after a warm-up
+                        times[secure].append(1e3 * (time.perf_counter() - t0))
+        finally:
+            for b in buses:
+                b.close()
+    tls, tcp = statistics.median(times[True]), statistics.median(times[False])
+    return {"tls_ms_p50": tls, "tcp_ms_p50": tcp, "ratio": tls / tcp, "samples": min(map(len, times.values()))}
+
+
 def _launch(args: argparse.Namespace, secure: bool) -> tuple[dict, argparse.Namespace]:
     """One real-time run: its metrics and its launch arguments."""
     from deploy.commands.launch import add_arguments as launch_arguments
@@ -195,6 +229,7 @@ def run(args: argparse.Namespace) -> dict:
                                  rng.uniform(0.6, 8.0, (cam.height_px, cam.width_px)).astype(np.float32))
     with realtime_cpu_latency(cfg.runtime, "fovguard bench loop") as cpu_latency:
         over = bus_vs_raw(payload, args.samples)
+        frame = tls_vs_tcp(payload, args.samples)
     # again without the request (CPUs may halt between two messages), unless none was held
     idle = bus_vs_raw(payload, args.samples) if cpu_latency == "held" else over
     return {
@@ -212,7 +247,7 @@ def run(args: argparse.Namespace) -> dict:
         "followers_ms": {name: {k: round(c[k], 2) for k in FOLLOWER_TIMINGS if k in c}
                          for name, c in sorted(m["counters"].items()) if name.startswith("robot/") and name != "robot/0"},
         "completed": m["completed"],
-        "security": _security_cost(runs),
+        "security": {**_security_cost(runs), "frame_tls_over_tcp": frame},
         "cpu_latency": {"requested_us": cfg.runtime.cpu_latency_us, "status": cpu_latency},
         "goals": {"e2e_p50_ms": 15.0, "e2e_p99_ms": 40.0, "skipped_frames": 0, "realtime_factor_min": 0.98,
                   "bus_over_raw_max": 1.2},
