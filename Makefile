@@ -31,6 +31,7 @@ system-deps:
 	fi
 
 test: $(STAMP) system-deps
+	$(BIN)/ruff check .
 	$(BIN)/pytest -q
 
 test-all: $(STAMP) system-deps

@@ -41,8 +41,8 @@ from common.config import FovguardConfig
 from common.geometry import PairState, Pose, pair_state
 from common.link import LinkImpairment
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth, new_incarnation
-from common.recording import Recorder
 from common.mission import OvalRoute
+from common.recording import Recorder
 from common.unicycle import clip_command
 
 STATS_PERIOD_S = 0.5

@@ -128,7 +128,8 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"],
         z.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
         z.insert_json5("listen/endpoints", json.dumps(listen))
         z.insert_json5("connect/endpoints", json.dumps(connect))
-        z.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}))
+        retry = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+        z.insert_json5("connect/retry", json.dumps(retry))
         z.insert_json5("transport/link/tx/lease", json.dumps(lease))
         z.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
         # A dropped sample waits at most 1 ms (a fragmented frame 5 ms) for room in a full queue.
@@ -168,7 +169,8 @@ def open_session(cfg: BusConfig, role: Literal["hub", "node"], timeout_s: float 
             return zenoh.open(session_config(cfg, role, security))
         except zenoh.ZError as err:
             if role == "hub" or time.monotonic() > deadline:
-                where = " or ".join(cfg.connect or (cfg.hub,)) if role == "node" else ", ".join(cfg.listen or (cfg.hub,))
+                where = (" or ".join(cfg.connect or (cfg.hub,)) if role == "node"
+                         else ", ".join(cfg.listen or (cfg.hub,)))
                 raise ConfigError(f"bus: cannot open a session on {where} ({str(err).splitlines()[0][:160]})") from None
             time.sleep(0.25)
 

@@ -14,7 +14,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})([?#].*)?$")
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/"
+                       r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})([?#].*)?$")
 MlpPrecision = Literal["fp32", "int8", "int4"]  # the bearing MLP's weights at inference (agents/perception/bearing.py)
 
 
@@ -34,7 +35,8 @@ class CameraConfig(_Model):
     depth_max_m: float = Field(8.0, gt=0.0, description="D_max: farthest valid depth return")
     width_px: int = Field(
         160, ge=16, le=1920,
-        description="published frame (the Astra's QQVGA mode): the MLP's own input size, a third of 320x240's render cost",
+        description="published frame (the Astra's QQVGA mode): the MLP's own input size, "
+                    "a third of 320x240's render cost",
     )
     height_px: int = Field(120, ge=16, le=1080)
     rate_hz: float = Field(30.0, gt=0.0, le=120.0)
@@ -144,8 +146,8 @@ class ScenarioConfig(_Model):
     route_straight_m: float = Field(14.0, ge=0.0, le=100.0, description="length of each straight")
     route_radius_m: float = Field(5.0, gt=0.5, le=50.0, description="radius of the half-circles")
     initial_spacing_m: float = Field(1.5, gt=0.6, le=8.0, description="L of every pair at t=0")
-    leader_start_max_m: float = Field(3.2, ge=0.0, le=1000.0,
-                                      description="robot 0 starts (N-1) spacings along the bottom straight, at most this far")
+    leader_start_max_m: float = Field(
+        3.2, ge=0.0, le=1000.0, description="robot 0 starts (N-1) spacings along the bottom straight, at most this far")
 
     @property
     def duration_s(self) -> float:
@@ -194,8 +196,8 @@ class PerceptionConfig(_Model):
     max_jump_m: float = Field(0.5, gt=0.0, le=10.0, description="larger frame-to-frame change of L = implausible")
     bearing_tol_classes: float = Field(3.0, gt=0.0, le=50.0, description="tracker box vs MLP bearing tolerance")
     lost_after_frames: int = Field(3, ge=1, le=1000, description="consecutive not-in-view frames that drop the track")
-    redetect_memory_frames: int = Field(15, ge=0, le=1000,
-                                        description="re-detection prefers the range measured this many frames ago or less")
+    redetect_memory_frames: int = Field(
+        15, ge=0, le=1000, description="re-detection prefers the range measured this many frames ago or less")
     tracker_template_px: int = Field(48, ge=16, le=400, description="CSRT template size")
     tracker_scales: int = Field(5, ge=1, le=65, description="CSRT number of scales")
     tracker_admm_iterations: int = Field(
@@ -235,7 +237,8 @@ class BusConfig(_Model):
         "hub", description="hub: the simulator's session routes and every other process connects to it; "
         "client: every process connects to a separate Zenoh router")
     hub: str = Field("tcp/127.0.0.1:7447", min_length=5, description="default meeting endpoint")
-    listen: tuple[str, ...] = Field((), description="the simulator's listen endpoints in hub mode, e.g. tcp/0.0.0.0:7447")
+    listen: tuple[str, ...] = Field(
+        (), description="the simulator's listen endpoints in hub mode, e.g. tcp/0.0.0.0:7447")
     connect: tuple[str, ...] = Field((), description="endpoints the other processes connect to (the hub or the router)")
     multicast_scouting: bool = False
 

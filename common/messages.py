@@ -156,7 +156,8 @@ class Message:
             body = msgpack.unpackb(data[_HEAD.size:end], raw=False, strict_map_key=True)
         except Exception as err:  # msgpack raises several types for garbage and truncation
             raise DecodeError(f"not msgpack ({type(err).__name__})") from None
-        if type(body) is not dict or body.keys() != cls._WIRE_KEYS or body["_v"] != SCHEMA_VERSION or body["_k"] != cls.KIND:
+        if (type(body) is not dict or body.keys() != cls._WIRE_KEYS
+                or body["_v"] != SCHEMA_VERSION or body["_k"] != cls.KIND):
             raise DecodeError(cls._header_error(body))
         try:
             values = {name: check(body[name]) for name, check in cls.SCHEMA.items()}
@@ -164,7 +165,8 @@ class Message:
             raise DecodeError(f"{cls.KIND}: {err}") from None
         if cls.BLOBS:
             sizes = body["_b"]
-            if not (type(sizes) is list and len(sizes) == len(cls.BLOBS) and all(type(k) is int and k >= 0 for k in sizes)):
+            if not (type(sizes) is list and len(sizes) == len(cls.BLOBS)
+                    and all(type(k) is int and k >= 0 for k in sizes)):
                 raise DecodeError(f"{cls.KIND}: blob table does not match its {len(cls.BLOBS)} blob field(s)")
             if end + sum(sizes) != n:
                 raise DecodeError(f"{cls.KIND}: {n} bytes, the header announces {end + sum(sizes)}")
@@ -266,7 +268,8 @@ class Camera(Message):
         if not 0 < n <= MAX_PIXELS:
             raise DecodeError(f"camera: bad image size {self.width}x{self.height}")
         if len(self.rgb) != 3 * n or len(self.depth_mm) != 2 * n:
-            raise DecodeError(f"camera: {len(self.rgb)} rgb / {len(self.depth_mm)} depth bytes for {self.width}x{self.height}")
+            raise DecodeError(f"camera: {len(self.rgb)} rgb / {len(self.depth_mm)} depth bytes "
+                              f"for {self.width}x{self.height}")
 
     @classmethod
     def from_arrays(cls, robot: int, seq: int, stamp: float, rgb: np.ndarray, depth_m: np.ndarray) -> "Camera":
@@ -295,7 +298,8 @@ class Camera(Message):
         wire = self.__dict__.get("_wire")
         if wire is not None:
             return wire
-        return b"".join([_camera_head(self.robot, self.seq, self.stamp, self.width, self.height), self.rgb, self.depth_mm])
+        head = _camera_head(self.robot, self.seq, self.stamp, self.width, self.height)
+        return b"".join([head, self.rgb, self.depth_mm])
 
     def rgb_array(self) -> np.ndarray:
         """(H, W, 3) uint8, read-only view of the payload."""

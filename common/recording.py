@@ -65,7 +65,8 @@ class Recorder:
         self.rec.log(f"robot/{i}/camera/image", rr.Image(rgb))
         if box is not None and all(math.isfinite(b) for b in box):
             x0, y0, x1, y1 = box
-            self.rec.log(f"robot/{i}/camera/box", rr.Boxes2D(mins=[[x0, y0]], sizes=[[x1 - x0, y1 - y0]], labels=[label]))
+            boxes = rr.Boxes2D(mins=[[x0, y0]], sizes=[[x1 - x0, y1 - y0]], labels=[label])
+            self.rec.log(f"robot/{i}/camera/box", boxes)
         else:
             self.rec.log(f"robot/{i}/camera/box", rr.Clear(recursive=False))
 
@@ -83,13 +84,15 @@ class Recorder:
             self.rec.log(
                 f"map/robot/{i}",
                 rr.Points2D([[p.x, p.y]], radii=0.15, colors=[c], labels=[f"robot {i}"]),
-                rr.Arrows2D(origins=[[p.x, p.y]], vectors=[[0.4 * math.cos(p.theta), 0.4 * math.sin(p.theta)]], colors=[c]),
+                rr.Arrows2D(origins=[[p.x, p.y]], vectors=[[0.4 * math.cos(p.theta), 0.4 * math.sin(p.theta)]],
+                            colors=[c]),
             )
             if i == 0:
                 continue
             fx, fy = p.x + d * math.cos(p.theta), p.y + d * math.sin(p.theta)
             reach = min(depth_max, 3.0)
-            wedge = [[fx + reach * math.cos(p.theta + a), fy + reach * math.sin(p.theta + a)] for a in np.linspace(psi, -psi, 9)]
+            wedge = [[fx + reach * math.cos(p.theta + a), fy + reach * math.sin(p.theta + a)]
+                     for a in np.linspace(psi, -psi, 9)]
             self.rec.log(f"map/fov/{i}", rr.LineStrips2D([[[fx, fy], *wedge, [fx, fy]]], colors=[c], radii=0.02))
 
     def close(self) -> None:

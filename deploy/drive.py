@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from common.config import FovguardConfig, load_config
-from common.geometry import PairState, Pose, follower_pose_for, pair_state
+from common.geometry import PairState, follower_pose_for, pair_state
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,8 @@ def plot_drive(r: dict, cfg: FovguardConfig, title: str, path: str) -> None:
     psi = math.degrees(cfg.camera.psi_max_rad)
     ax[0].plot(r["t"], np.degrees(r["phi"]), "k-", lw=1.5, label="true")
     ax[0].plot(r["t"], np.degrees(r["phi_raw"]), ".", ms=2.5, color="tab:orange", label="raw (MLP class centre)")
-    ax[0].plot(r["t"], np.degrees(r["phi_f"]), "-", lw=1.0, color="tab:blue", label=f"filtered (K_f = {cfg.estimator.k_f})")
+    ax[0].plot(r["t"], np.degrees(r["phi_f"]), "-", lw=1.0, color="tab:blue",
+               label=f"filtered (K_f = {cfg.estimator.k_f})")
     for s in (-psi, psi):
         ax[0].axhline(s, color="r", ls="--", lw=0.8)
     ax[0].set_ylabel("phi [deg]")

@@ -26,7 +26,6 @@ from common import shards
 from common.config import FovguardConfig, PerceptionConfig
 from common.labels import BearingClasses
 
-
 DISTANCE_EDGES_M = (1.0, 2.0, 4.0, 6.0)  # inner edges of the bands; D_min and D_max close them
 
 
@@ -92,7 +91,8 @@ def evaluate(model_path: str | Path, data_dir: str | Path, precision: Precision 
     return {**scores(classes, data.labels, pred, data.phi, data.L), "env": meta.get("env"), "precision": precision}
 
 
-def silhouette_bound(data_dir: str | Path, cfg: FovguardConfig, limit: int | None = None, progress: bool = True) -> dict:
+def silhouette_bound(data_dir: str | Path, cfg: FovguardConfig, limit: int | None = None,
+                     progress: bool = True) -> dict:
     """The same scores for sim.silhouette's centroid classifier on a dataset made with cfg:
     what a perfect segmentation of the leader gives, a ceiling for an image-only classifier."""
     from sim.silhouette import silhouette_predictions  # pybullet: only for this analysis

@@ -199,7 +199,8 @@ def analyse(rec: dict, fault: Fault, fault_wall: tuple[float, float], robots: in
             out["follower_resume_s"] = (min(back) - first) if back else None
     if truth:
         poses = [[Pose(*p) for p in r[2]] for r in truth]
-        tr = np.asarray([[tuple(pair_state(ps[i - 1], ps[i], cfg.controller.d_m)) for i in range(1, robots)] for ps in poses])
+        tr = np.asarray([[tuple(pair_state(ps[i - 1], ps[i], cfg.controller.d_m)) for i in range(1, robots)]
+                         for ps in poses])
         viol = violations(tr, cfg)
         w = np.asarray(walls)
         during, after = (w >= f0) & (w <= f1), w > f1
@@ -220,8 +221,8 @@ def run_fault(fault: Fault, out: Path, robots: int = 3, tail_s: float = 8.0, con
     run = f"fault{os.getpid()}x{int(time.time() * 1000) % 100000}"
     with Hosts(names) as hosts:
         hub = f"tcp/{hosts.ip['sim']}:7447"
-        common = ["--run", run, "--set", f"runtime.peer_lost_s={peer_lost_s:g}", *(["--config", str(config)] if config else []),
-                  "--insecure"]
+        common = ["--run", run, "--set", f"runtime.peer_lost_s={peer_lost_s:g}",
+                  *(["--config", str(config)] if config else []), "--insecure"]
         argv = {"sim": [*PY, "sim", "--robots", str(robots), "--duration", f"{duration:g}", "--listen", hub, *common]}
         for i in range(robots):
             argv[f"r{i}"] = [*PY, "agent", "--id", str(i), *(["--leader", str(i - 1)] if i else []),
@@ -359,7 +360,8 @@ def faults_table(results: list[dict]) -> str:
         after = sum(p["violations_after"] for p in faulted)
         codes = ", ".join(f"{n} {c}" for n, c in r["exit_codes"].items() if n != "observer")
         rows.append(f"| {r['fault']} | {_fmt(r['sim_gap_ticks'])} | {_fmt(r['others_gap_ticks'])} | "
-                    f"{_fmt(r.get('resume_s'))} | {_fmt(r.get('follower_resume_s'))} | {r.get('uncut_violations', '-')} | "
+                    f"{_fmt(r.get('resume_s'))} | {_fmt(r.get('follower_resume_s'))} | "
+                    f"{r.get('uncut_violations', '-')} | "
                     f"{f'{during} / {after}' if faulted else '-'} | {codes} |")
     return "\n".join(rows) + "\n"
 
@@ -382,8 +384,8 @@ def plot_faults(results: list[dict], path: Path) -> None:
     a.axvline(2.0, color="tab:red", ls="--", label="goal: 2 periods")
     a.set(xlabel="longest gap [ticks of 1/30 s]", yticks=y, yticklabels=names, title="what the fault did not touch")
     a.legend(loc="lower right", fontsize=8)
-    b.barh(y - 0.2, [finite(r.get("resume_s")) for r in results], 0.4, label="faulted robot answers again (restart: with start-up)",
-           color="tab:orange")
+    b.barh(y - 0.2, [finite(r.get("resume_s")) for r in results], 0.4,
+           label="faulted robot answers again (restart: with start-up)", color="tab:orange")
     b.barh(y + 0.2, [finite(r.get("follower_resume_s")) for r in results], 0.4,
            label="its follower tracks (restarts)", color="tab:purple")
     b.axvline(1.0, color="tab:red", ls="--", label="goal: 1 s")

@@ -16,7 +16,7 @@ import numpy as np
 from agents.core import FollowerCore, LeaderCore, LeaderState, Odometry
 from agents.perception.oracle import OracleEstimator
 from common.config import FovguardConfig
-from common.geometry import Pose, pair_state
+from common.geometry import pair_state
 from common.link import LinkImpairment
 from common.mission import OvalRoute, start_poses
 from common.unicycle import clip_command, integrate_unicycle

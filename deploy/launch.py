@@ -58,7 +58,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    "FOVGUARD_LISTEN, comma-separated)")
     p.add_argument("--connect", action="append", default=_env_list("FOVGUARD_CONNECT"), metavar="ENDPOINT",
                    help="e.g. tcp/10.0.0.1:7447 (repeatable; env FOVGUARD_CONNECT, comma-separated)")
-    p.add_argument("--rerun", metavar="URL_OR_RRD", help="stream to a Rerun viewer (rerun+http://...) or save to a .rrd")
+    p.add_argument("--rerun", metavar="URL_OR_RRD",
+                   help="stream to a Rerun viewer (rerun+http://...) or save to a .rrd")
     p.add_argument("--keys", default=env("FOVGUARD_KEYS"), metavar="DIR",
                    help="identities made by `fovguard keys`: mutual TLS and access control (env FOVGUARD_KEYS)")
     p.add_argument("--insecure", action="store_true",
@@ -167,8 +168,8 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
     topology = Topology("robot", robot=robot, leader=leader, truth_for_robots=oracle)
     security = bus_security(cfg, topology, f"fovguard agent {robot}")
     from agents.node import AgentNode
-    from common.recording import Recorder
     from common.mission import OvalRoute
+    from common.recording import Recorder
 
     stop = stop_on_signals()
     route = OvalRoute(cfg.scenario.route_straight_m, cfg.scenario.route_radius_m)
@@ -247,7 +248,8 @@ class RunRecord:
 
         sched = StageSchedule.from_config(cfg.scenario)
         P = self.n - 1
-        a = {k: [] for k in ("t", "poses", "truth", "setpoint", "stage", "modified", "slack", "h", "est", "in_view", "solve_us", "mode")}
+        a = {k: [] for k in ("t", "poses", "truth", "setpoint", "stage", "modified", "slack", "h", "est", "in_view",
+                             "solve_us", "mode")}
         missing = 0
         for t, tr in zip(stamps, truth):
             poses = [Pose(*p) for p in tr.poses]
@@ -360,7 +362,8 @@ class Launcher:
         extra = ["--set", f"link.drop_prob={c.link.drop_prob}", "--set", f"link.latency_ms={c.link.latency_ms}",
                  "--set", f"link.jitter_ms={c.link.jitter_ms}", "--set", f'runtime.clock="{c.runtime.clock}"']
         self.spawn("sim", ["sim", *self._common(), *extra, "--listen", endpoint, "--robots", str(a.robots),
-                           "--env", a.env, "--duration", str(a.duration), "--seed", str(a.seed), *self._rerun_sink("sim")])
+                           "--env", a.env, "--duration", str(a.duration), "--seed", str(a.seed),
+                           *self._rerun_sink("sim")])
         for i in range(a.robots):
             argv = ["agent", *self._common(), *extra, "--connect", endpoint, "--id", str(i),
                     "--controller", a.controller, "--estimator", a.estimator, *self._rerun_sink(f"robot/{i}")]

@@ -60,7 +60,8 @@ class Reporter:
         self.config_path = out / "scenario.toml"
         base = load_config(config)
         stages = [
-            {"duration_s": plan.stage_scale * s.duration_s, "L_d_m": s.L_d_m, "alpha_d_rad": s.alpha_d_rad} for s in base.scenario.stages
+            {"duration_s": plan.stage_scale * s.duration_s, "L_d_m": s.L_d_m, "alpha_d_rad": s.alpha_d_rad}
+            for s in base.scenario.stages
         ]
         self.config_path.write_text(_toml({"scenario": {"stages": stages}}, config))
         self.cfg: FovguardConfig = load_config(self.config_path)
@@ -139,7 +140,8 @@ def _comparison_section(title: str, runs: dict[str, Run], pair: int, png: str) -
     return [
         f"### {title}", "", f"![{title}]({png})", "",
         "| controller | FOV violation steps | first violation [s] | stage 1 settled abs L err [m] / alpha err [deg] | "
-        "stage 3 settled abs L err [m] / alpha err [deg] | filter active per stage | bearing MAE [deg] | distance MAE [m] |",
+        "stage 3 settled abs L err [m] / alpha err [deg] | filter active per stage | bearing MAE [deg] | "
+        "distance MAE [m] |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
         *[
             f"| {name} | {r['viol']} | {_fmt(r['first'], 2)} | {_fmt(r['L1'])} / {_fmt(_deg(r['a1']), 2)} | "
@@ -166,7 +168,8 @@ def _heatmap(values: np.ndarray, drops, lats, title: str, fmt: str, out: Path, c
     ax.set_ylabel("leader-state drop [%]")
     for i in range(len(drops)):
         for j in range(len(lats)):
-            ax.text(j, i, format(values[i, j], fmt), ha="center", va="center", color="w" if values[i, j] > top / 2 else "k")
+            ax.text(j, i, format(values[i, j], fmt), ha="center", va="center",
+                    color="w" if values[i, j] > top / 2 else "k")
     fig.colorbar(im, ax=ax)
     ax.set_title(title)
     fig.tight_layout()
@@ -228,10 +231,12 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
             stale[i, j] = float(np.mean(np.isin(modes, ("stale_stop", "no_leader"))))
     _heatmap(viol, drops, lats, "FOV violation steps (CBF, 2 robots)", ".0f", out / "fig_link_violations.png", "Reds",
              floor=1.0)
-    _heatmap(err, drops, lats, "mean per-stage RMSE of L [m] (CBF, 2 robots)", ".3f", out / "fig_link_error.png", "Blues")
+    _heatmap(err, drops, lats, "mean per-stage RMSE of L [m] (CBF, 2 robots)", ".3f",
+             out / "fig_link_error.png", "Blues")
     md += ["## 5. Leader-state drop and latency (CBF, oval track, 2 robots)", "",
            "![violations](fig_link_violations.png) ![error](fig_link_error.png)", "",
-           "| drop | latency [ms] | FOV violation steps | mean RMSE L [m] | share of steps without fresh leader state (stopping) |",
+           "| drop | latency [ms] | FOV violation steps | mean RMSE L [m] "
+           "| share of steps without fresh leader state (stopping) |",
            "| --- | --- | --- | --- | --- |"]
     for i, p in enumerate(drops):
         for j, lat in enumerate(lats):
@@ -282,7 +287,8 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     md += ["## Machine and command", "",
            f"- machine: {platform.machine()}, {platform.processor() or 'unknown CPU'}, "
            f"{_cores()} cores, Python {platform.python_version()}, {platform.platform()}",
-           f"- total wall time: {elapsed / 60:.1f} min; stages {', '.join(f'{st.duration_s:g}' for st in rep.cfg.scenario.stages)} s"
+           f"- total wall time: {elapsed / 60:.1f} min; "
+           f"stages {', '.join(f'{st.duration_s:g}' for st in rep.cfg.scenario.stages)} s"
            + (" (--quick)" if quick else ""),
            f"- regenerate: `fovguard report --out {out}{' --quick' if quick else ''} --model {model}`",
            "", "Runs (each with metrics.json, record.npz, pairs.png, run.rrd under runs/):", "",
@@ -293,12 +299,14 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     summary = {"oval2": oval2, "outdoor2": outdoor2, "oval3": oval3}
     (out / "summary.json").write_text(json.dumps({
         "quick": quick,
-        "cbf_violations": {k: [p["fov_violation_steps"] for p in v["cbf"].metrics["pairs"]] for k, v in summary.items()},
-        "baseline_violations": {k: [p["fov_violation_steps"] for p in v["baseline"].metrics["pairs"]] for k, v in summary.items()},
+        "cbf_violations": {k: [p["fov_violation_steps"] for p in v["cbf"].metrics["pairs"]]
+                           for k, v in summary.items()},
+        "baseline_violations": {k: [p["fov_violation_steps"] for p in v["baseline"].metrics["pairs"]]
+                                for k, v in summary.items()},
         "bearing_mae_deg": {"oval": mae_oval, "outdoor": mae_out},
         "link_violations": viol.tolist(), "drops": list(drops), "latencies_ms": list(lats),
-        "chain": [{"robots": n, "wall_per_sim_s": w, "per_robot": wr, "last_pair_violations": v, "all_pairs_violations": va}
-                  for n, w, wr, v, va in rows],
+        "chain": [{"robots": n, "wall_per_sim_s": w, "per_robot": wr, "last_pair_violations": v,
+                   "all_pairs_violations": va} for n, w, wr, v, va in rows],
         "filter": drive,
     }, indent=2))
     return path

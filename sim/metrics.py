@@ -88,7 +88,8 @@ def compute_metrics(
             ok = np.isfinite(est[:, 2]) & np.isfinite(est[:, 0])
             if "in_view" in a:  # score measured frames only, not the values held while the leader is lost
                 ok &= np.asarray(a["in_view"], bool)[:, j]
-            pair["bearing_mae_deg"] = _safe(np.degrees(np.mean(np.abs(est[ok, 2] - truth[ok, j, 2])))) if ok.any() else None
+            pair["bearing_mae_deg"] = (_safe(np.degrees(np.mean(np.abs(est[ok, 2] - truth[ok, j, 2]))))
+                                       if ok.any() else None)
             pair["distance_mae_m"] = _safe(np.mean(np.abs(est[ok, 0] - truth[ok, j, 0]))) if ok.any() else None
         if "in_view" in a:
             pair["not_in_view_steps"] = int((~np.asarray(a["in_view"], bool)[:, j]).sum())

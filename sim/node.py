@@ -37,8 +37,8 @@ from common.config import FovguardConfig
 from common.geometry import Pose
 from common.messages import Camera, Clock, CmdVel, Odom, Stats, Truth, new_incarnation
 from common.recording import Recorder
-from sim.truth import pair_states
 from common.unicycle import clip_command, integrate_unicycle
+from sim.truth import pair_states
 from sim.world import World
 
 
@@ -162,7 +162,8 @@ class SimNode:
             self._asked[(i, t)] = time.perf_counter() if frame else None
             self.asked += t < self._final_t
 
-    def _publish_tick(self, k: int, t: float, poses: list[Pose], u_applied: np.ndarray, odom_every: int, cam_every: int) -> None:
+    def _publish_tick(self, k: int, t: float, poses: list[Pose], u_applied: np.ndarray,
+                      odom_every: int, cam_every: int) -> None:
         with self._lock:
             self._t = t
         if k % odom_every == 0:
@@ -188,7 +189,8 @@ class SimNode:
         deadline = time.monotonic() + self.cfg.runtime.lockstep_timeout_s
         with self._lock:
             while True:
-                pending = [i for i in self._alive if i < self.n and (self._cmd[i] is None or self._cmd[i].stamp < t - 1e-9)]
+                pending = [i for i in self._alive
+                           if i < self.n and (self._cmd[i] is None or self._cmd[i].stamp < t - 1e-9)]
                 if not pending:
                     return True
                 left = deadline - time.monotonic()

@@ -33,7 +33,8 @@ def plot_pairs(
     cols, blocks = min(len(pairs), PAIRS_PER_ROW), -(-len(pairs) // PAIRS_PER_ROW)
     fig, axes = plt.subplots(3 * blocks, cols, figsize=(6.2 * cols, 7.5 * blocks), sharex=True, squeeze=False)
     psi, cam = cfg.camera.psi_max_rad, cfg.camera
-    spans = StageSchedule.from_config(cfg.scenario).spans_until(max(float(np.asarray(a["t"])[-1]) for a in runs.values()))
+    t_end = max(float(np.asarray(a["t"])[-1]) for a in runs.values())
+    spans = StageSchedule.from_config(cfg.scenario).spans_until(t_end)
     for c in range(len(pairs), blocks * cols):  # empty places of the last row
         for ax in axes[3 * (c // cols): 3 * (c // cols) + 3, c % cols]:
             ax.set_visible(False)
@@ -59,7 +60,8 @@ def plot_pairs(
                 ax.axvline(lo, color="0.5", ls=":", lw=1.0)
             ax.grid(alpha=0.3)
         for k, (lo, hi) in enumerate(spans):
-            ax_a.text((lo + hi) / 2, 1.02, f"stage {k + 1}", transform=ax_a.get_xaxis_transform(), ha="center", fontsize=9)
+            ax_a.text((lo + hi) / 2, 1.02, f"stage {k + 1}", transform=ax_a.get_xaxis_transform(),
+                      ha="center", fontsize=9)
         ax_a.set_ylabel("alpha [rad]")
         ax_L.set_ylabel("L [m]")
         ax_p.set_ylabel("phi [rad]")

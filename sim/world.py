@@ -19,11 +19,11 @@ import pybullet as p
 
 from common.config import FovguardConfig
 from common.geometry import Pose
+from common.mission import OvalRoute, start_poses
+from common.unicycle import clip_command, integrate_unicycle
 from sim import plane_guard
 from sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
 from sim.robot import build_robot, faces_at, hide, place
-from common.mission import OvalRoute, start_poses
-from common.unicycle import clip_command, integrate_unicycle
 from sim.worlds import build_world
 from sim.worlds.scene import Builder, WorldSpec
 

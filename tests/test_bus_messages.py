@@ -9,7 +9,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.messages import (
-    ALL_MESSAGES, SCHEMA_VERSION, Camera, Clock, CmdVel, DecodeError, Diag, Odom, State, Stats, Truth,
+    ALL_MESSAGES,
+    SCHEMA_VERSION,
+    Camera,
+    Clock,
+    CmdVel,
+    DecodeError,
+    Diag,
+    Odom,
+    State,
+    Stats,
+    Truth,
 )
 
 NAN = math.nan
@@ -116,8 +126,9 @@ def test_random_bytes_never_raise_anything_but_decode_error(data):
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.dictionaries(st.text(max_size=8), st.one_of(st.integers(-2**63, 2**64 - 1), st.floats(), st.text(max_size=4), st.none(),
-                                                      st.lists(st.integers(-2**31, 2**31), max_size=4)), max_size=10))
+@given(st.dictionaries(st.text(max_size=8),
+                      st.one_of(st.integers(-2**63, 2**64 - 1), st.floats(), st.text(max_size=4), st.none(),
+                                st.lists(st.integers(-2**31, 2**31), max_size=4)), max_size=10))
 def test_random_maps_never_raise_anything_but_decode_error(body):
     body = {"_v": SCHEMA_VERSION, **body}
     for cls in ALL_MESSAGES:
@@ -135,7 +146,8 @@ def test_camera_wire_built_by_from_arrays_matches_the_generic_encoding():
     msg = Camera.from_arrays(2, 7, 1.25, rgb, depth)
     generic = Message.encode(msg)  # the base class's encoder, field by field
     a, b = Camera.decode(bytes(msg.encode())), Camera.decode(generic)
-    assert (a.robot, a.seq, a.stamp, a.width, a.height) == (b.robot, b.seq, b.stamp, b.width, b.height) == (2, 7, 1.25, 16, 12)
+    assert ((a.robot, a.seq, a.stamp, a.width, a.height) == (b.robot, b.seq, b.stamp, b.width, b.height)
+            == (2, 7, 1.25, 16, 12))
     np.testing.assert_array_equal(a.rgb_array(), rgb)
     np.testing.assert_array_equal(a.depth_array(), b.depth_array())
     assert np.isnan(a.depth_array()[0, :4]).all()
@@ -152,7 +164,8 @@ def _camera_fields(msg: Camera) -> tuple:
 
 
 def _check_short_path_agrees(data: bytes) -> bool:
-    """Camera.decode and its short path agree with the generic decode on this payload; True if the short path took it."""
+    """Camera.decode and its short path agree with the generic decode on this payload; True if the
+    short path took it."""
     from common.messages import Message
 
     try:
@@ -169,7 +182,8 @@ def _check_short_path_agrees(data: bytes) -> bool:
     return short is not None
 
 
-def _fixed(values: tuple, consts: tuple | None = None, blobs: bytes | None = None, head_len: int | None = None) -> bytes:
+def _fixed(values: tuple, consts: tuple | None = None, blobs: bytes | None = None,
+           head_len: int | None = None) -> bytes:
     """A payload with from_arrays' fixed-width header holding values (robot, seq, stamp, width,
     height, rgb bytes, depth bytes); blobs default to the byte counts in values."""
     from common.messages import _CAMERA_CONSTS, _CAMERA_HEAD

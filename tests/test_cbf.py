@@ -9,11 +9,18 @@ import pytest
 from scipy.optimize import linprog
 
 from agents.control.cbf import (
-    CBFFilter, Measurement, PassThroughFilter, SafeSet, constraint_rows, exact_qp, make_filter, qp_rows,
+    CBFFilter,
+    Measurement,
+    PassThroughFilter,
+    SafeSet,
+    constraint_rows,
+    exact_qp,
+    make_filter,
+    qp_rows,
 )
 from agents.control.formation import FormationController, f_matrix, g_matrix
 from common.config import FovguardConfig
-from common.geometry import Pose, PairState, follower_pose_for, pair_state
+from common.geometry import PairState, Pose, follower_pose_for, pair_state
 
 CFG = FovguardConfig()
 SAFE = SafeSet.from_config(CFG.camera, CFG.cbf)

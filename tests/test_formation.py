@@ -6,7 +6,7 @@ import numpy as np
 
 from agents.control.formation import FormationController
 from common.config import ControllerConfig
-from common.geometry import Pose, PairState, follower_pose_for, pair_state, wrap_angle
+from common.geometry import PairState, Pose, follower_pose_for, pair_state, wrap_angle
 from common.unicycle import integrate_unicycle
 
 

@@ -10,9 +10,9 @@ import pytest
 
 from common.config import FovguardConfig, load_config
 from common.geometry import pair_state, wrap_angle
+from common.mission import OvalRoute, initial_chain
 from deploy.kinematic import run_chain
 from sim.metrics import compute_metrics
-from common.mission import OvalRoute, initial_chain
 
 CFG = FovguardConfig()
 

@@ -7,7 +7,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agents.control.formation import g_inverse, g_matrix, pair_rates
-from common.geometry import Pose, follower_pose_for, pair_state, wrap_angle, PairState
+from common.geometry import PairState, Pose, follower_pose_for, pair_state, wrap_angle
 from common.unicycle import integrate_unicycle
 
 D = 0.1

@@ -12,13 +12,20 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agents.perception.distance import (DistanceEstimator, Intrinsics, ScaledTracker, box_range, detect_leader,
-                                        inner_box, sigma_clipped_mean)
-from deploy.drive import DriveSpec, drive, drive_scores
+from agents.perception.distance import (
+    DistanceEstimator,
+    Intrinsics,
+    ScaledTracker,
+    box_range,
+    detect_leader,
+    inner_box,
+    sigma_clipped_mean,
+)
 from agents.perception.temporal import TemporalFilter
 from common.config import load_config
 from common.geometry import PairState, Pose, follower_pose_for, pair_state
 from common.labels import BearingClasses
+from deploy.drive import DriveSpec, drive, drive_scores
 from sim.world import World
 
 CFG = load_config()
@@ -166,8 +173,8 @@ def test_redetection_continues_the_last_range_when_two_robots_stand_in_line():
         hint = 0.0  # the MLP's class centre can sit between the two
         ranges = {}
         for expect in (1.6, 3.2):
-            box = detect_leader(frame.depth, hint, cam, CFG.perception, (CFG.camera.depth_min_m, CFG.camera.depth_max_m),
-                                STRIP, expect_range_m=expect)
+            box = detect_leader(frame.depth, hint, cam, CFG.perception,
+                                (CFG.camera.depth_min_m, CFG.camera.depth_max_m), STRIP, expect_range_m=expect)
             assert box is not None
             ranges[expect] = box_range(frame.depth, box, cam, CFG.perception)[0]
         assert abs(ranges[1.6] - 1.6) < 0.15 and abs(ranges[3.2] - 3.2) < 0.2, ranges

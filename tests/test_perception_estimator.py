@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from deploy.drive import DriveSpec, drive, drive_scores, drive_states
 from agents.perception.estimate import PerceptionEstimate
 from agents.perception.estimator import LearnedEstimator
 from agents.perception.mlp import BearingMLP
@@ -19,6 +18,7 @@ from agents.perception.model_io import ModelError, save_model, settings_from_con
 from agents.perception.train import TrainOptions, train
 from common.config import load_config
 from common.geometry import PairState, follower_pose_for
+from deploy.drive import DriveSpec, drive, drive_scores, drive_states
 from sim.world import World
 
 CFG = load_config()

@@ -13,7 +13,6 @@ import pytest
 import torch
 
 from agents.perception.bearing import INT4_GROUP, BearingEstimator, Int4Linear
-from deploy.evaluate import evaluate, scores
 from agents.perception.mlp import BearingMLP
 from agents.perception.model_io import ModelError, load_model, save_model, settings_from_config
 from agents.perception.train import TrainOptions, train
@@ -21,6 +20,7 @@ from common import shards
 from common.config import load_config
 from common.labels import BearingClasses
 from deploy.cli import main
+from deploy.evaluate import evaluate, scores
 
 CFG = load_config()
 CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
@@ -64,7 +64,7 @@ def trained(tmp_path_factory):
 
 def test_mlp_is_the_papers():
     m = BearingMLP(88, 22)
-    sizes = [(l.in_features, l.out_features) for l in m.net if isinstance(l, torch.nn.Linear)]
+    sizes = [(layer.in_features, layer.out_features) for layer in m.net if isinstance(layer, torch.nn.Linear)]
     assert sizes == [(3 * 88 * 88, 1024), (1024, 512), (512, 256), (256, 22)]
     assert m(torch.zeros(2, 3, 88, 88)).shape == (2, 22)
 
@@ -196,4 +196,5 @@ def test_soft_targets_split_boundary_cases_and_keep_not_in_view_hard():
     assert t[0].argmax() == k and t[0, k] > 0.7 and t[0, CLASSES.not_in_view] == 0.0
     assert t[1, k] == pytest.approx(t[1, k + 1]) and t[1, k] > 0.3
     assert t[2, CLASSES.not_in_view] == 1.0 and t[3, k] == 1.0  # not in view / unknown bearing: one-hot
-    assert np.array_equal(CLASSES.soft_targets(np.array([k]), np.array([boundary]), 0.0)[0], np.eye(CLASSES.n_outputs)[k])
+    soft = CLASSES.soft_targets(np.array([k]), np.array([boundary]), 0.0)[0]
+    assert np.array_equal(soft, np.eye(CLASSES.n_outputs)[k])

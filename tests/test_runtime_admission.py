@@ -60,7 +60,8 @@ def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_pat
             bus.publish(k.cmd_vel(1), CmdVel(1, 10**6, last.stamp - 0.0123, 0.0, 7.0))  # answers no frame
             bus.publish(k.camera(1), frame)
             bus.publish(k.state(0), State(0, 10**6 + j, 1.0e6, 1.0, 7.0, 0.0, last.inc + 1))
-            bus.publish(k.clock(), Clock(last.seq, last.stamp, "done", "lockstep", last.inc, last.stamp))  # names the last tick
+            # names the last tick
+            bus.publish(k.clock(), Clock(last.seq, last.stamp, "done", "lockstep", last.inc, last.stamp))
             time.sleep(0.1)
         out, _ = proc.communicate(timeout=300)
     finally:
@@ -90,5 +91,6 @@ def test_launch_with_a_robot_that_cannot_start_fails_fast_naming_its_log(tmp_pat
     assert time.monotonic() - t0 < 60  # not the whole mission without its followers
     lines = r.stderr.strip().splitlines()
     assert lines and all(ln.startswith("fovguard launch: ") for ln in lines), r.stderr
-    assert any("missing.pt" in ln and ("robot/1" in ln and "robot_1.log" in ln or "robot/2" in ln and "robot_2.log" in ln)
+    assert any("missing.pt" in ln
+               and ("robot/1" in ln and "robot_1.log" in ln or "robot/2" in ln and "robot_2.log" in ln)
                for ln in lines), r.stderr

@@ -6,8 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from common.recording import verify
 
 SHORT = """
@@ -71,5 +69,6 @@ def test_launch_rejects_bad_input_with_one_line(tmp_path):
                           "--duration", "1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and len(_errors(res.stderr)) == 1 and "--robots" in res.stderr
     res = subprocess.run([sys.executable, "-m", "deploy.cli", "launch", "--estimator", "oracle", "--duration", "1",
-                          "--set", "link.drop_prob=2", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+                          "--set", "link.drop_prob=2", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "drop_prob" in res.stderr and len(_errors(res.stderr)) == 1

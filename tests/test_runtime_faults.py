@@ -14,8 +14,8 @@ import numpy as np
 from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
-from deploy.cpu_latency import DEVICE
 from common.recording import verify
+from deploy.cpu_latency import DEVICE
 
 SHORT = """
 [camera]
@@ -41,8 +41,9 @@ def _port():
 def _launch(tmp_path: Path, run: str, port: int, duration: float, rrd: bool = False) -> subprocess.Popen:
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
-    cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--controller", "cbf", "--estimator", "oracle",
-           "--duration", str(duration), "--lockstep", "--config", str(cfg), "--run", run, "--port", str(port),
+    cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--controller", "cbf",
+           "--estimator", "oracle", "--duration", str(duration), "--lockstep", "--config", str(cfg),
+           "--run", run, "--port", str(port),
            *([] if rrd else ["--no-rrd"]), "--insecure", "--out", str(tmp_path / "out")]  # the injector has no key
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 

@@ -36,7 +36,8 @@ def hosts():
         if res.returncode != 0:
             pytest.skip(f"cannot create network namespaces here: {res.stderr.strip()}")
         created.append(bridge_ns)
-        for cmd in (("link", "add", "br0", "type", "bridge"), ("link", "set", "br0", "up"), ("link", "set", "lo", "up")):
+        for cmd in (("link", "add", "br0", "type", "bridge"), ("link", "set", "br0", "up"),
+                    ("link", "set", "lo", "up")):
             assert _ip(*cmd, ns=bridge_ns).returncode == 0
         out = {}
         for name, k in names.items():

@@ -11,7 +11,7 @@ import pybullet as p
 import pytest
 
 from common.config import load_config
-from common.geometry import Pose, follower_pose_for, front_point, PairState
+from common.geometry import PairState, Pose, follower_pose_for, front_point
 from common.labels import BearingClasses
 from sim import robot
 from sim.world import World

@@ -123,10 +123,10 @@ def test_silhouette_bound_re_renders_the_dataset_and_classifies_from_the_true_ma
     """The centroid classifier reproduces the stored labels' renders (over chunk boundaries and
     a cut last chunk), keeps not-in-view, mostly finds the class, and refuses a dataset whose
     labels do not re-render (another config or version)."""
-    from deploy.evaluate import silhouette_bound
     from agents.perception.mlp import BearingMLP
     from agents.perception.model_io import save_model, settings_from_config
     from deploy.cli import main
+    from deploy.evaluate import silhouette_bound
     from sim.silhouette import silhouette_predictions
 
     monkeypatch.setattr(ds, "CHUNK", 22)

@@ -107,8 +107,8 @@ def test_exhaustive_sweep_over_every_face_plane_and_a_1cm_lockstep_grid():
 def _reproducer() -> dict:
     from common.config import FovguardConfig
     from common.geometry import Pose, pair_state
-    from sim.robot import LENGTH_M
     from common.unicycle import integrate_unicycle
+    from sim.robot import LENGTH_M
     from sim.world import World
 
     cfg = FovguardConfig()
@@ -137,10 +137,11 @@ def _reproducer() -> dict:
 
 def _sweep(seed: int, n_random: int, n_on_plane: int, n_lockstep: int) -> dict:
     """Render robot 1 of a 3-robot chain at many poses; n_on_plane < 0 takes every face plane."""
+    from tqdm import tqdm
+
     from common.config import FovguardConfig
     from common.geometry import Pose
     from sim.world import World
-    from tqdm import tqdm
 
     cfg = FovguardConfig()
     d = cfg.controller.d_m

@@ -122,7 +122,8 @@ def test_every_scenery_shape_is_in_the_world(env):
     finally:
         Builder._array = real_array
     try:
-        ids = [p.getBodyUniqueId(k, physicsClientId=world.client) for k in range(p.getNumBodies(physicsClientId=world.client))]
+        n_bodies = p.getNumBodies(physicsClientId=world.client)
+        ids = [p.getBodyUniqueId(k, physicsClientId=world.client) for k in range(n_bodies)]
         held = sum(len(p.getVisualShapeData(b, physicsClientId=world.client)) for b in ids if b not in world.bodies)
         assert sum(requested) > 16 * 2  # the worlds do build arrays larger than one body holds
         assert held >= sum(requested)

@@ -32,6 +32,7 @@ from scipy import sparse
 
 from common.config import ActuatorConfig, CameraConfig, CBFConfig, ControllerConfig
 
+
 class Measurement(NamedTuple):
     """What the follower knows of its pair: L [m], alpha [rad], phi [rad]."""
 

@@ -17,7 +17,6 @@ from torch.utils.data import Dataset
 from agents.perception.augment import Augmenter
 from agents.perception.mlp import to_tensor
 
-
 _ORDERS = ("phi_ascending", "phi_descending")
 
 

@@ -8,7 +8,6 @@ from typing import Protocol
 
 import numpy as np
 
-
 TIMED_PARTS = ("mlp", "tracker", "depth", "total")  # the keys of PerceptionEstimate.timings_ms (learned estimator)
 
 

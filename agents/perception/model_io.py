@@ -2,7 +2,8 @@
 
 A model file is a torch.save'd dict {"format", "settings", "state_dict", "info"}; settings
 hold the camera hfov [rad], depth range [m], the resolution [px] the dataset was rendered at
-(camera.mlp_width_px x mlp_height_px, which robots downscale their frames to), the number and order of the bearing classes and the MLP input size [px]. Loading checks them
+(camera.mlp_width_px x mlp_height_px, which robots downscale their frames to), the number and
+order of the bearing classes and the MLP input size [px]. Loading checks them
 against the run's configuration and refuses a mismatch with a one-line ModelError.
 """
 

@@ -2,12 +2,11 @@
 
 It sees what the camera could see and no more: a leader outside the FOV or the depth range
 gives no measurement. Optional Gaussian noise, then the same temporal filter as the learned
-estimator (without noise the filter passes the truth through unchanged). Ground truth reaches it only through `set_truth`, which nothing else calls.
+estimator (without noise the filter passes the truth through unchanged). Ground truth reaches
+it only through `set_truth`, which nothing else calls.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 

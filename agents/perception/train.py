@@ -105,13 +105,15 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
                 total, n = total + loss.item() * len(y), n + len(y)
                 bar.set_postfix(loss=f"{total / n:.3f}")
             acc, vloss = _score(model, val_images, val_labels)
-            history.append({"epoch": epoch + 1, "train_loss": total / max(n, 1), "val_accuracy": acc, "val_loss": vloss})
+            history.append({"epoch": epoch + 1, "train_loss": total / max(n, 1),
+                            "val_accuracy": acc, "val_loss": vloss})
             if opts.progress:
-                tqdm.write(f"epoch {epoch + 1}: train loss {total / max(n, 1):.4f}  val accuracy {acc:.4f}  val loss {vloss:.4f}")
+                tqdm.write(f"epoch {epoch + 1}: train loss {total / max(n, 1):.4f}  "
+                           f"val accuracy {acc:.4f}  val loss {vloss:.4f}")
             if (acc, -vloss) > (best["val_accuracy"], -best["val_loss"]):
                 best = {"val_accuracy": acc, "val_loss": vloss, "epoch": epoch + 1}
-                info = {"seed": opts.seed, "epochs": opts.epochs, "init": opts.init, "best_epoch": epoch + 1, "val_accuracy": acc,
-                        "val_loss": vloss, "n_train": len(train_idx), "n_val": len(val_idx),
+                info = {"seed": opts.seed, "epochs": opts.epochs, "init": opts.init, "best_epoch": epoch + 1,
+                        "val_accuracy": acc, "val_loss": vloss, "n_train": len(train_idx), "n_val": len(val_idx),
                         "data": str(data_dir), "env": meta.get("env")}
                 save_model(out, model, settings, info)
     finally:

@@ -62,11 +62,11 @@ def run(args: argparse.Namespace) -> dict:
     import torch
 
     from agents.perception.bearing import BearingEstimator
-    from deploy.drive import DriveSpec, drive_states
     from agents.perception.estimate import TIMED_PARTS
     from agents.perception.estimator import LearnedEstimator
     from common.config import MlpPrecision, load_config
     from common.geometry import follower_pose_for
+    from deploy.drive import DriveSpec, drive_states
     from sim.world import World
 
     if args.frames < 10:

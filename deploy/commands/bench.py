@@ -9,7 +9,6 @@ import argparse
 import importlib
 import json
 import pkgutil
-import sys
 
 import deploy.bench
 

@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     panel = np.hstack([view, np.full((view.shape[0], 8, 3), 255, np.uint8), side])
     panel = _caption(panel, f"{args.env}: robot 1 camera {native.shape[1]}x{native.shape[0]} (green: leader box, truth)"
                             f" | MLP input 88x88 | L={st.L:.2f} m phi={st.phi:+.3f} rad class {truth.labels[1]}")
-    top = _caption(top, f"{args.env}: bird's-eye view, {args.robots} robots on the route (robot 0 leads; inset: close-up)")
+    top = _caption(top, f"{args.env}: bird's-eye view, {args.robots} robots on the route "
+                        "(robot 0 leads; inset: close-up)")
     paths = [out / f"{args.env}_birdseye.png", out / f"{args.env}_follower_view.png"]
     for path, img in zip(paths, (top, panel)):
         cv2.imwrite(str(path), img[:, :, ::-1])

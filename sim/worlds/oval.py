@@ -13,8 +13,8 @@ from functools import lru_cache
 import numpy as np
 
 from common.config import FovguardConfig
-from sim.camera import Lighting
 from common.mission import OvalRoute
+from sim.camera import Lighting
 from sim.worlds import textures as tx
 from sim.worlds.scene import Builder, Footprints, WorldSpec, route_frame
 
