@@ -305,7 +305,7 @@ def test_robot_2s_key_cannot_drive_robot_1_or_forge_its_leader(secure, keys, tmp
 
 # -- 2'. the same across network namespaces ---------------------------------------------------------
 @pytest.mark.parametrize("secure", [False, True])
-def test_robot_2s_key_across_network_namespaces(secure, hosts, tmp_path):
+def test_robot_2s_key_across_network_namespaces(secure, hosts, tmp_path):  # noqa: F811 (the imported fixture)
     run = f"nsattack{os.getpid()}{int(secure)}"
     keys = tmp_path / "keys"
     make_keys(keys, 3)

@@ -19,8 +19,17 @@ from cryptography.x509.oid import NameOID
 from common.bus import Bus, Keys, session_config
 from common.config import BusConfig, ConfigError, load_config
 from common.messages import CmdVel
-from common.security import (Identity, Topology, access_control, flows, hub_acl, load_identity, roles, router_config,
-                             session_security)
+from common.security import (
+    Identity,
+    Topology,
+    access_control,
+    flows,
+    hub_acl,
+    load_identity,
+    roles,
+    router_config,
+    session_security,
+)
 from deploy.errors import UsageError
 from deploy.keys import make_keys
 

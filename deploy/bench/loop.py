@@ -245,7 +245,8 @@ def run(args: argparse.Namespace) -> dict:
         "camera": {"width_px": cam.width_px, "height_px": cam.height_px, "rate_hz": cam.rate_hz},
         "fov_violation_steps": [p["fov_violation_steps"] for p in m["pairs"]],
         "followers_ms": {name: {k: round(c[k], 2) for k in FOLLOWER_TIMINGS if k in c}
-                         for name, c in sorted(m["counters"].items()) if name.startswith("robot/") and name != "robot/0"},
+                         for name, c in sorted(m["counters"].items())
+                         if name.startswith("robot/") and name != "robot/0"},
         "completed": m["completed"],
         "security": {**_security_cost(runs), "frame_tls_over_tcp": frame},
         "cpu_latency": {"requested_us": cfg.runtime.cpu_latency_us, "status": cpu_latency},
