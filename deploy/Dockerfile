@@ -9,6 +9,13 @@
 #                    `podman build -v /opt/wheels:/opt/wheels:ro`); given, it wins over the index
 ARG BASE_IMAGE=python:3.11-slim
 
+# --- requirements: pyproject.toml's dependency list (its own file, so that the deps stage is
+# rebuilt only when the list changes, not on any edit of pyproject.toml) -------------------------
+FROM ${BASE_IMAGE} AS requirements
+COPY pyproject.toml /tmp/
+RUN python3 -c "import tomllib; print(*tomllib.load(open('/tmp/pyproject.toml', 'rb'))['project']['dependencies'], sep='\n')" \
+      > /tmp/requirements.txt
+
 # --- deps: a virtual environment with torch and the project's dependencies ----------------------
 FROM ${BASE_IMAGE} AS deps
 ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
@@ -26,12 +33,10 @@ RUN set -eu; \
       pip install torch==2.13.0; \
     fi; \
     python3 -c "import torch; assert not torch.version.cuda, 'a CUDA torch build: use the CPU wheel'"
-# The dependencies from pyproject.toml alone, so that source edits do not invalidate this layer.
-# Wheels only in practice (no stage has a compiler); what the runtime never loads is dropped.
-COPY pyproject.toml /tmp/
-RUN python3 -c "import tomllib; print(*tomllib.load(open('/tmp/pyproject.toml', 'rb'))['project']['dependencies'], sep='\n')" \
-      > /tmp/requirements.txt \
- && pip install --prefer-binary -r /tmp/requirements.txt \
+# The dependencies alone, so that source edits do not invalidate this layer. Wheels only in
+# practice (no stage has a compiler); what the runtime never loads is dropped.
+COPY --from=requirements /tmp/requirements.txt /tmp/
+RUN pip install --prefer-binary -r /tmp/requirements.txt \
  && cd /opt/venv/lib/python3*/site-packages \
  && rm -rf torch/include torch/test pybullet_data
 
