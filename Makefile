@@ -58,8 +58,8 @@ kinematic: $(STAMP)
 
 # docker-compose.yml itself, in containers: podman + podman-compose (installed when missing), a
 # local Debian base image when python:3.11-slim cannot be pulled, the project's image, a router
-# stand-in when eclipse/zenoh cannot be pulled; a quick model, then the chain, twice. About 2 min
-# with the images cached, 6 from nothing. Outputs and logs: runs/compose-test/.
+# stand-in when eclipse/zenoh cannot be pulled; a quick model, then the chain, twice. About 1.5 min
+# with the images cached, 5 from nothing. Outputs and logs: runs/compose-test/.
 .PHONY: compose-test
 compose-test: $(STAMP)
 	BIN=$(BIN) deploy/compose_test.sh
