@@ -17,7 +17,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -34,6 +33,7 @@ from common.messages import Diag, Stats, Truth
 from common.security import SessionSecurity, Topology, load_identity, session_security
 from deploy.cpu_latency import realtime_cpu_latency
 from deploy.errors import UsageError, out_dir
+from deploy.processes import free_port
 
 PAIR_KEYS = ("sent", "dropped", "delivered")
 
@@ -193,13 +193,6 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
 
 
 # -- the launcher --------------------------------------------------------------------------------
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that is free now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _die_with_parent() -> None:
     """preexec_fn: SIGTERM this child when the launcher dies, so nothing is orphaned."""
     libc = ctypes.CDLL("libc.so.6", use_errno=True)

@@ -1,7 +1,6 @@
 """Zenoh sessions from config over real loopback sessions: key table, typed pub/sub, rejected payloads."""
 
 import json
-import socket
 import threading
 import time
 
@@ -10,21 +9,7 @@ import pytest
 from common.bus import Bus, Keys, session_config
 from common.config import BusConfig, ConfigError
 from common.messages import CmdVel, Odom, State
-
-
-def _port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(pred, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
+from conftest import free_port, wait_until
 
 
 def test_key_table():
@@ -51,7 +36,7 @@ def test_default_endpoints_are_explicit_loopback_and_multicast_is_off():
 
 
 def test_typed_pub_sub_between_peers_through_the_hub_and_rejected_payloads_counted():
-    cfg = BusConfig(hub=f"tcp/127.0.0.1:{_port()}", run="sess")
+    cfg = BusConfig(hub=f"tcp/127.0.0.1:{free_port()}", run="sess")
     with Bus(cfg, "hub", "sim") as hub, Bus(cfg, "node", "robot/0") as a, Bus(cfg, "node", "robot/1") as b:
         got, lock = [], threading.Lock()
 
@@ -62,20 +47,20 @@ def test_typed_pub_sub_between_peers_through_the_hub_and_rejected_payloads_count
         b.subscribe(b.keys.state(0), State, on_state)
         for bus in (hub, a, b):
             bus.announce()
-        assert _wait(lambda: {"sim", "robot/0", "robot/1"} <= hub.alive())
+        assert wait_until(lambda: {"sim", "robot/0", "robot/1"} <= hub.alive())
         msg = State(0, 1, 0.5, 0.3, 0.1, 1.2, 1)
-        assert _wait(lambda: (a.publish(a.keys.state(0), msg), got)[1], timeout=5.0)  # peers reach each other
+        assert wait_until(lambda: (a.publish(a.keys.state(0), msg), got)[1], timeout=5.0)  # peers reach each other
         a.put_raw(a.keys.state(0), b"\x00garbage")
         a.put_raw(a.keys.state(0), msg.encode()[:-4])
         a.publish(a.keys.state(0), Odom(0, 1, 0.5, 0, 0, 0, 0, 0))  # valid message of the wrong kind
-        assert _wait(lambda: b.rejected_total() == 3)
+        assert wait_until(lambda: b.rejected_total() == 3)
         with lock:
             assert all(m == msg for m in got)
         assert b.rejected[b.keys.state(0)] == 3
 
 
 def test_a_handler_exception_is_counted_not_raised():
-    cfg = BusConfig(hub=f"tcp/127.0.0.1:{_port()}", run="errs")
+    cfg = BusConfig(hub=f"tcp/127.0.0.1:{free_port()}", run="errs")
     with Bus(cfg, "hub", "sim") as hub, Bus(cfg, "node", "robot/1") as node:
         def boom(m):
             raise RuntimeError("handler bug")
@@ -84,11 +69,11 @@ def test_a_handler_exception_is_counted_not_raised():
         time.sleep(0.3)
         for k in range(3):
             hub.publish(node.keys.cmd_vel(1), CmdVel(1, k, 0.0, 0.0, 0.0))
-        assert _wait(lambda: node.handler_errors == 3)
+        assert wait_until(lambda: node.handler_errors == 3)
 
 
 def test_client_without_router_fails_with_one_line_config_error():
-    cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{_port()}",))
+    cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{free_port()}",))
     with pytest.raises(ConfigError) as err:
         Bus(cfg, "node", "robot/1", timeout_s=0.6)
     assert "\n" not in str(err.value)

@@ -4,13 +4,14 @@ environment, starts and connects (through a local Zenoh router standing in for t
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import zenoh
+
+from conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -84,15 +85,9 @@ def test_dockerfile_hides_no_failure_and_runs_as_a_user():
     assert [ln for ln in text.splitlines() if ln.startswith("USER ")][-1] == "USER fovguard"  # the final stage's user
 
 
-def _port():
-    with socket.socket() as sk:
-        sk.bind(("127.0.0.1", 0))
-        return sk.getsockname()[1]
-
-
 def test_each_service_command_starts_and_connects_through_a_router(tmp_path):
     cfg = _compose_config()
-    port = _port()
+    port = free_port()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))

@@ -15,7 +15,8 @@ from agents.admission import LeaderGate, SimClock
 from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, State
-from test_runtime_faults import SHORT, _launch, _port, _wait
+from conftest import free_port, wait_until
+from test_runtime_faults import SHORT, _launch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,13 +46,13 @@ def test_leader_gate_takes_a_restarted_leader_at_once_and_drops_the_old_ones_lef
 
 
 def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_path):
-    run, port = f"admit{os.getpid()}", _port()
+    run, port = f"admit{os.getpid()}", free_port()
     proc = _launch(tmp_path, run, port, 8.0)
     bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "forger", timeout_s=30)
     try:
         clocks: list[Clock] = []
         bus.subscribe(bus.keys.clock(), Clock, lambda m: clocks.append(m) if m.state == "running" else None)
-        assert _wait(lambda: clocks and clocks[-1].stamp > 2.0, 120), "the chain never started"
+        assert wait_until(lambda: clocks and clocks[-1].stamp > 2.0, 120), "the chain never started"
         k = bus.keys
         frame = Camera.from_arrays(1, 10**6, 1.0e6, np.zeros((120, 160, 3), np.uint8), np.ones((120, 160), np.float32))
         for j in range(10):

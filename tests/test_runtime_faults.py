@@ -3,7 +3,6 @@
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
 from common.recording import verify
+from conftest import free_port, wait_until
 from deploy.cpu_latency import DEVICE
 
 SHORT = """
@@ -30,12 +30,6 @@ duration_s = 5.0
 L_d_m = 1.5
 alpha_d_rad = 0.6
 """
-
-
-def _port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _launch(tmp_path: Path, run: str, port: int, duration: float, rrd: bool = False) -> subprocess.Popen:
@@ -54,13 +48,6 @@ def _watch_clock(bus: Bus) -> list:
     return ticks
 
 
-def _wait(pred, timeout):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not pred():
-        time.sleep(0.05)
-    return pred()
-
-
 def _bad_payloads(cls, example: bytes, rng: np.random.Generator) -> list[bytes]:
     """Random bytes, a truncated valid message of the key's type, and a valid message of another kind."""
     other = Stats("x", 0.0, {}).encode() if cls is not Stats else Clock(0, 0.0, "done", "lockstep", 1, 8.0).encode()
@@ -68,12 +55,12 @@ def _bad_payloads(cls, example: bytes, rng: np.random.Generator) -> list[bytes]:
 
 
 def test_garbage_on_every_subscribed_key_is_dropped_and_counted_while_the_chain_runs(tmp_path):
-    run, port = f"garbage{os.getpid()}", _port()
+    run, port = f"garbage{os.getpid()}", free_port()
     proc = _launch(tmp_path, run, port, 8.0)
     bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "injector", timeout_s=30)
     try:
         ticks = _watch_clock(bus)
-        assert _wait(lambda: len(ticks) > 5, 90), "the chain never started"
+        assert wait_until(lambda: len(ticks) > 5, 90), "the chain never started"
         k, rng = bus.keys, np.random.default_rng(0)
         cam = Camera.from_arrays(1, 0, 0.0, np.zeros((120, 160, 3), np.uint8), np.ones((120, 160), np.float32)).encode()
         targets = [(k.truth(), Truth, Truth(0, 0.0, ((0, 0, 0),) * 3, (False,) * 3).encode()),
@@ -124,12 +111,12 @@ def _pid_of(run: str, robot: int) -> int:
 
 
 def test_a_killed_robot_does_not_take_the_others_down_and_its_follower_stops(tmp_path):
-    run, port = f"kill{os.getpid()}", _port()
+    run, port = f"kill{os.getpid()}", free_port()
     proc = _launch(tmp_path, run, port, 10.0, rrd=True)
     bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "watcher", timeout_s=30)
     try:
         ticks = _watch_clock(bus)
-        assert _wait(lambda: ticks and ticks[-1].stamp > 3.0, 120), "the chain never reached t = 3 s"
+        assert wait_until(lambda: ticks and ticks[-1].stamp > 3.0, 120), "the chain never reached t = 3 s"
         os.kill(_pid_of(run, 1), signal.SIGKILL)
         killed_at = ticks[-1].stamp
         out, _ = proc.communicate(timeout=300)
@@ -174,7 +161,7 @@ def _holds_cpu_latency(pid: int) -> bool:
 
 
 def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
-    run, port = f"sigint{os.getpid()}", _port()
+    run, port = f"sigint{os.getpid()}", free_port()
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
     proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "oracle",
@@ -184,7 +171,7 @@ def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
     bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "watcher", timeout_s=30)
     try:
         ticks = _watch_clock(bus)
-        assert _wait(lambda: ticks and ticks[-1].stamp > 1.0, 120), "the chain never started"
+        assert wait_until(lambda: ticks and ticks[-1].stamp > 1.0, 120), "the chain never started"
         assert len(_processes_of(run)) == 5  # launcher, sim, three robots
         if os.access(DEVICE, os.W_OK):  # on the real-time clock sim and robots hold a CPU latency request
             assert sorted(_holds_cpu_latency(pid) for pid in _processes_of(run)) == [False] + [True] * 4
@@ -195,7 +182,7 @@ def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, out[-2000:]
-    assert _wait(lambda: not _processes_of(run), 10), "orphaned processes"
+    assert wait_until(lambda: not _processes_of(run), 10), "orphaned processes"
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["interrupted"] and not m["completed"] and m["duration_s"] > 1.0
     assert all(c == 0 for c in m["exit_codes"].values())  # every child shut down cleanly on the signal

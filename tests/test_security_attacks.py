@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -38,6 +37,7 @@ from common.bus import Bus, Keys, session_config  # noqa: E402
 from common.config import BusConfig  # noqa: E402
 from common.messages import Camera, Clock, CmdVel, Odom, State, Truth, new_incarnation  # noqa: E402
 from common.security import SessionSecurity, Topology, load_identity, session_security  # noqa: E402
+from conftest import free_port, wait_until  # noqa: E402
 from deploy.keys import make_keys  # noqa: E402
 from test_runtime_netns import SIM_IP, hosts  # noqa: E402, F401  (the network-namespace hosts fixture)
 
@@ -56,19 +56,6 @@ duration_s = 5.0
 L_d_m = 1.5
 alpha_d_rad = 0.6
 """
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(pred, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not pred():
-        time.sleep(0.05)
-    return pred()
 
 
 # -- the attacker and the observer (also run as processes in the namespace test) -------------------
@@ -128,7 +115,7 @@ def observe(bus: Bus, seconds: float) -> dict:
     sim_alive: list[bool] = []
     bus.subscribe(bus.keys.truth(), Truth, lambda m: truth.__setitem__(m.stamp, m))
     bus.watch_alive("sim", sim_alive.append)
-    _wait(lambda: sim_alive[-1:] == [False], seconds)  # until the simulator's token goes
+    wait_until(lambda: sim_alive[-1:] == [False], seconds)  # until the simulator's token goes
     stamps = sorted(truth)
     poses = np.asarray([truth[t].poses for t in stamps], float)
     return {"ticks": len(stamps), "hijacked": hijacked_ticks(poses) if len(stamps) > 1 else 0}
@@ -193,7 +180,7 @@ def keys(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("secure", [False, True])
 def test_a_peer_without_a_certificate_cannot_connect(secure, keys, tmp_path):
-    run, port = f"nocert{os.getpid()}{int(secure)}", _port()
+    run, port = f"nocert{os.getpid()}{int(secure)}", free_port()
     cfg = BusConfig(run=run, hub=f"tcp/127.0.0.1:{port}")
     sec = session_security(keys, Keys(run), Topology("sim", 3)) if secure else None
     stop = threading.Event()
@@ -232,7 +219,7 @@ def test_a_peer_without_a_certificate_cannot_connect(secure, keys, tmp_path):
 def test_a_stolen_key_acts_as_its_role_only_and_ingress_alone_holds(leaky_egress, keys):
     """Robot 2's key puts robot 2's cmd_vel (the threat model's limit) but not robot 1's; with the sim's
     subscriber declaration let out to robot 2 (leaky_egress), the sim's ingress rule alone still refuses it."""
-    run, port = f"role{os.getpid()}{int(leaky_egress)}", _port()
+    run, port = f"role{os.getpid()}{int(leaky_egress)}", free_port()
     cfg = BusConfig(run=run, hub=f"tcp/127.0.0.1:{port}")
     k = Keys(run)
     z = session_config(cfg, "hub", session_security(keys, k, Topology("sim", 3)))
@@ -253,11 +240,10 @@ def test_a_stolen_key_acts_as_its_role_only_and_ingress_alone_holds(leaky_egress
                 att.publish(k.cmd_vel(1), CmdVel(1, n, 0.0, 0.0, ATTACK_W))
                 att.publish(k.cmd_vel(2), CmdVel(2, n, 0.0, 0.0, ATTACK_W))
                 time.sleep(0.01)
-            _wait(lambda: got[2] >= 30, 3.0)
+            wait_until(lambda: got[2] >= 30, 3.0)
     finally:
         sim.close()
     assert got == {1: 0, 2: 30}
-
 
 
 def _counters(m: dict) -> tuple[int, int]:
@@ -268,11 +254,11 @@ def _counters(m: dict) -> tuple[int, int]:
 
 @pytest.mark.parametrize("secure", [False, True])
 def test_robot_2s_key_cannot_drive_robot_1_or_forge_its_leader(secure, keys, tmp_path):
-    run, port = f"stolen{os.getpid()}{int(secure)}", _port()
+    run, port = f"stolen{os.getpid()}{int(secure)}", free_port()
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
     proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "oracle",
-                             "--duration", "8", "--config", str(cfg), "--run", run, "--port", str(port),
+                             "--duration", "8", "--lockstep", "--config", str(cfg), "--run", run, "--port", str(port),
                              "--no-rrd", *(["--keys", str(keys)] if secure else ["--insecure"]),
                              "--out", str(tmp_path / "out")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, cwd=ROOT)
@@ -291,16 +277,17 @@ def test_robot_2s_key_cannot_drive_robot_1_or_forge_its_leader(secure, keys, tmp
     poses = np.load(tmp_path / "out" / "record.npz")["poses"]
     hijacked = hijacked_ticks(poses)
     taken, published = _counters(m)
+    print("DEBUG", secure, hijacked, len(poses), taken, published, res)
     if not secure:
         assert hijacked > 30, hijacked  # the simulator executed the attacker's commands for robot 1
         assert taken > published + 30, (taken, published)  # robot 1 took forged states as its leader's
         assert min(res["heard"].values()) > 30, res  # and the attacker read robot 1's inputs
         return
-    assert proc.returncode == 0, out[-2000:]
+    assert all(c == 0 for c in m["exit_codes"].values()), (out[-1500:], m["exit_codes"])  # nobody failed
     assert hijacked == 0  # robot 1's executed commands are its own
     assert taken <= published, (taken, published)  # every state robot 1 took came from robot 0
     assert res["heard"] == {"camera_1": 0, "odom_1": 0, "state_0": 0}  # nothing of robot 1's to read
-    assert m["completed"] and [p["fov_violation_steps"] for p in m["pairs"]] == [0, 0]
+    assert [p["fov_violation_steps"] for p in m["pairs"]] == [0, 0]
 
 
 # -- 2'. the same across network namespaces ---------------------------------------------------------

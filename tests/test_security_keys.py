@@ -3,7 +3,6 @@ topology, and the session settings, checked against this machine's Zenoh with re
 
 import json
 import shutil
-import socket
 import stat
 import subprocess
 import sys
@@ -30,24 +29,12 @@ from common.security import (
     router_config,
     session_security,
 )
+from conftest import free_port, wait_until
 from deploy.errors import UsageError
 from deploy.keys import make_keys
 
 ROOT = Path(__file__).resolve().parents[1]
 K = Keys("t")
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(pred, timeout=5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not pred():
-        time.sleep(0.02)
-    return pred()
 
 
 def _ours(stderr: str) -> list[str]:
@@ -238,7 +225,7 @@ def test_secure_session_config_is_tls_only_with_mtls_and_the_acl(keys):
 
 def test_every_allowed_flow_arrives_over_real_secure_sessions(keys):
     """The policy is not too tight: sim, leader, follower and launcher exchange every stream and token."""
-    cfg = BusConfig(run="t", hub=f"tcp/127.0.0.1:{_port()}")
+    cfg = BusConfig(run="t", hub=f"tcp/127.0.0.1:{free_port()}")
 
     def bus(role, name, topo):
         return Bus(cfg, role, name, security=session_security(keys, K, topo), timeout_s=10)
@@ -256,17 +243,17 @@ def test_every_allowed_flow_arrives_over_real_secure_sessions(keys):
             b.announce()
         seen = []
         r1.watch_alive("sim", seen.append)
-        assert _wait(lambda: {"sim", "robot/0", "robot/1"} <= la.alive(), 10)
-        assert _wait(lambda: seen == [True], 5)
+        assert wait_until(lambda: {"sim", "robot/0", "robot/1"} <= la.alive(), 10)
+        assert wait_until(lambda: seen == [True], 5)
         for _ in range(20):
             for tx, _, key in streams:
                 tx.put_raw(key, b"x")
             time.sleep(0.01)
-        assert _wait(lambda: set(got) == {k for *_, k in streams} and min(got.values()) >= 15, 5), got
+        assert wait_until(lambda: set(got) == {k for *_, k in streams} and min(got.values()) >= 15, 5), got
 
 
 def test_router_config_is_accepted_by_zenoh_and_routes_clients(keys):
-    port = _port()
+    port = free_port()
     cfg = router_config(K, 2, load_identity(keys, "router"), listen=f"tls/127.0.0.1:{port}")
     router = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
     try:
@@ -277,7 +264,7 @@ def test_router_config_is_accepted_by_zenoh_and_routes_clients(keys):
             got = []
             sim.subscribe(K.cmd_vel(1), CmdVel, got.append)
             time.sleep(0.5)
-            assert _wait(lambda: (r1.publish(K.cmd_vel(1), CmdVel(1, 0, 0.0, 0.1, 0.0)), len(got) > 3)[1], 5)
+            assert wait_until(lambda: (r1.publish(K.cmd_vel(1), CmdVel(1, 0, 0.0, 0.1, 0.0)), len(got) > 3)[1], 5)
     finally:
         router.close()
 
@@ -297,7 +284,7 @@ def test_security_config_and_the_cli_refuse_a_missing_choice(keys, tmp_path):
 
 
 def test_insecure_is_said_in_one_warning_line(tmp_path):
-    res = _cli("sim", "--robots", 1, "--duration", 0.2, "--insecure", "--listen", f"tcp/127.0.0.1:{_port()}",
+    res = _cli("sim", "--robots", 1, "--duration", 0.2, "--insecure", "--listen", f"tcp/127.0.0.1:{free_port()}",
                "--set", "runtime.start_timeout_s=0.5", "--set", "camera.width_px=160", "--set", "camera.height_px=120")
     warnings = [ln for ln in res.stderr.splitlines() if "WARNING" in ln]
     assert res.returncode == 0, res.stderr[-1500:]

@@ -23,7 +23,6 @@
 from __future__ import annotations
 
 import argparse
-import socket
 import statistics
 import tempfile
 import threading
@@ -38,6 +37,7 @@ from common.messages import Camera
 from common.security import Topology, session_security
 from deploy.cpu_latency import realtime_cpu_latency
 from deploy.keys import make_keys
+from deploy.processes import free_port
 
 FOLLOWER_TIMINGS = ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms", "estimate_p99_ms",
                     "estimate_mlp_p50_ms", "estimate_tracker_p50_ms", "estimate_depth_p50_ms")
@@ -55,15 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def bus_vs_raw(payload: Camera, samples: int) -> dict:
     """Median publish-to-handler latency [ms] of the bus and of raw Zenoh for one payload."""
-    cfg = BusConfig(hub=f"tcp/127.0.0.1:{_free_port()}", run="benchraw")
+    cfg = BusConfig(hub=f"tcp/127.0.0.1:{free_port()}", run="benchraw")
     tx, rx = Bus(cfg, "hub", "tx"), Bus(cfg, "node", "rx")
     try:
         got = threading.Event()
@@ -113,7 +107,7 @@ def session_setup_ms(secure: bool, reps: int = 5) -> dict:
         if secure:
             make_keys(d, 1)
         for _ in range(reps):
-            cfg = BusConfig(hub=f"tcp/127.0.0.1:{_free_port()}", run="benchsetup")
+            cfg = BusConfig(hub=f"tcp/127.0.0.1:{free_port()}", run="benchsetup")
             keys = Keys(cfg.run)
             t0 = time.perf_counter()
             hub = Bus(cfg, "hub", "sim", security=session_security(d, keys, Topology("sim", 1)) if secure else None)
@@ -143,7 +137,7 @@ def tls_vs_tcp(payload: Camera, samples: int) -> dict:
         try:
             pairs = {}
             for secure in (True, False):
-                cfg = BusConfig(hub=f"tcp/127.0.0.1:{_free_port()}", run=keys.run)
+                cfg = BusConfig(hub=f"tcp/127.0.0.1:{free_port()}", run=keys.run)
                 hub, robot = Topology("sim", 2), Topology("robot", robot=1, leader=0)
                 tx = Bus(cfg, "hub", "sim", security=session_security(d, keys, hub) if secure else None)
                 rx = Bus(cfg, "node", "robot/1", security=session_security(d, keys, robot) if secure else None)
