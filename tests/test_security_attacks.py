@@ -277,7 +277,6 @@ def test_robot_2s_key_cannot_drive_robot_1_or_forge_its_leader(secure, keys, tmp
     poses = np.load(tmp_path / "out" / "record.npz")["poses"]
     hijacked = hijacked_ticks(poses)
     taken, published = _counters(m)
-    print("DEBUG", secure, hijacked, len(poses), taken, published, res)
     if not secure:
         assert hijacked > 30, hijacked  # the simulator executed the attacker's commands for robot 1
         assert taken > published + 30, (taken, published)  # robot 1 took forged states as its leader's
