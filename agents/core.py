@@ -20,6 +20,7 @@ from agents.perception.estimate import Estimator, PerceptionEstimate
 from common.config import FovguardConfig
 from common.geometry import Pose, alpha_from_bearing, wrap_angle
 from common.mission import OvalRoute, RouteFollower, StageSchedule
+from common.step import NAN3, NAN4, StepRecord
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,18 @@ class StepOutput:
     estimate: PerceptionEstimate | None
     mode: str  # 'tracking', 'holding' (leader not in view), 'lost_stop', 'stale_stop', 'no_fix', 'no_leader'
     diagnostics: dict = field(default_factory=dict)
+
+    def record(self) -> StepRecord:
+        """This step as the run's per-step record (what Diag carries and the logs stack)."""
+        e, r, dg = self.estimate, self.result, self.diagnostics
+        est = (e.L, dg.get("alpha_est", math.nan), e.phi) if e is not None else NAN3
+        return StepRecord(
+            mode=self.mode, stage=int(dg["stage"]), setpoint=(float(dg["L_d"]), float(dg["alpha_d"])),
+            est=tuple(map(float, est)), in_view=bool(e is not None and e.in_view),
+            u_nominal=tuple(float(x) for x in self.u_nominal), h=tuple(map(float, r.h)) if r else NAN4,
+            active=tuple(r.active) if r else (False,) * 4, modified=bool(r.modified) if r else False,
+            slack=float(r.slack) if r else 0.0, solve_us=float(r.solve_us) if r else 0.0,
+        )
 
 
 class FollowerCore:

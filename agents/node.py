@@ -43,12 +43,12 @@ from common.link import LinkImpairment
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth, new_incarnation
 from common.mission import OvalRoute
 from common.recording import Recorder
+from common.step import NAN4
 from common.unicycle import clip_command
 
 STATS_PERIOD_S = 0.5
 WAKE_S = 0.1  # the loop looks at its clocks at least this often [s]
 LAST_INPUT_WAIT_S = 1.0  # after the planned 'done', the longest wait for the last tick's input [s]
-NAN4 = (math.nan,) * 4
 
 
 def make_estimator(kind: str, cfg: FovguardConfig, model_path: str | None, seed: int):
@@ -314,17 +314,12 @@ class AgentNode:
         self.count["processed"] += 1
 
     def _diag(self, frame: Camera, out: StepOutput, u: np.ndarray, compute_ms: float) -> None:
-        e, r, dg = out.estimate, out.result, out.diagnostics
-        est = (e.L if e else math.nan, dg.get("alpha_est", math.nan), e.phi if e else math.nan)
+        e = out.estimate
         box = tuple(float(b) for b in e.box) if e is not None and e.box is not None else NAN4
         msg = Diag(
-            robot=self.i, seq=self.seq, stamp=frame.stamp, mode=out.mode, stage=int(dg["stage"]),
-            setpoint=(float(dg["L_d"]), float(dg["alpha_d"])), est=tuple(map(float, est)),
-            in_view=bool(e is not None and e.in_view), u=(float(u[0]), float(u[1])),
-            u_nominal=tuple(float(x) for x in out.u_nominal), h=tuple(map(float, r.h)) if r else NAN4,
-            active=tuple(r.active) if r else (False,) * 4, modified=bool(r.modified) if r else False,
-            slack=float(r.slack) if r else 0.0, solve_us=float(r.solve_us) if r else 0.0, box=box,
-            leader_age_s=float(dg.get("leader_age_s", math.nan)), compute_ms=compute_ms,
+            robot=self.i, seq=self.seq, stamp=frame.stamp, u=(float(u[0]), float(u[1])), box=box,
+            leader_age_s=float(out.diagnostics.get("leader_age_s", math.nan)), compute_ms=compute_ms,
+            **vars(out.record()),
         )
         self.bus.publish(self.keys.diag(self.i), msg)
         self._log(frame, msg, out)

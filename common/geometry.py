@@ -68,3 +68,10 @@ def follower_pose_for(leader: Pose, state: PairState, d: float) -> Pose:
     fx = leader.x - state.L * math.cos(beta)
     fy = leader.y - state.L * math.sin(beta)
     return Pose(fx - d * math.cos(theta_f), fy - d * math.sin(theta_f), theta_f)
+
+
+def fov_barriers(L: float | np.ndarray, phi: float | np.ndarray, L_min: float, L_max: float,
+                 psi: float | np.ndarray) -> tuple:
+    """h1..h4 of the field-of-view set L_min <= L <= L_max [m], |phi| <= psi [rad]: all >= 0
+    inside it (floats or numpy arrays alike)."""
+    return (L - L_min, L_max - L, phi + psi, psi - phi)

@@ -27,6 +27,8 @@ from typing import Any, Callable, ClassVar, TypeVar
 import msgpack
 import numpy as np
 
+from common.step import StepRecord
+
 SCHEMA_VERSION = 2  # 2: State and Clock carry their sender's incarnation
 MAX_PIXELS = 1920 * 1080
 _HEAD = struct.Struct("<I")  # byte length of the msgpack header that follows
@@ -115,7 +117,6 @@ class Message:
     KIND: ClassVar[str]
     SCHEMA: ClassVar[dict[str, Callable[[Any], Any]]]  # the msgpack header's fields and their validators
     BLOBS: ClassVar[tuple[str, ...]] = ()  # large byte fields carried after the msgpack header
-    _NAMES: ClassVar[frozenset[str]] = frozenset()  # every field: SCHEMA's and BLOBS
     _WIRE_KEYS: ClassVar[frozenset[str]] = frozenset()  # the header's keys: SCHEMA's, _v, _k (and _b)
 
     def validate(self) -> None:
@@ -123,18 +124,15 @@ class Message:
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
-        cls._NAMES = frozenset(cls.SCHEMA) | frozenset(cls.BLOBS)
         cls._WIRE_KEYS = frozenset(cls.SCHEMA) | {"_v", "_k"} | ({"_b"} if cls.BLOBS else set())
 
     def encode(self) -> bytes:
         body: dict = {"_v": SCHEMA_VERSION, "_k": self.KIND}
-        fields = {k: v for k, v in self.__dict__.items() if k in self._NAMES}  # not caches such as _wire
+        body.update((k, self.__dict__[k]) for k in self.SCHEMA)  # in SCHEMA's order; tuples pack as arrays
         if not self.BLOBS:
-            body.update(fields)  # tuples pack as msgpack arrays
             head = msgpack.packb(body, use_bin_type=True)
             return _HEAD.pack(len(head)) + head
         blobs = [self.__dict__[name] for name in self.BLOBS]
-        body.update((k, v) for k, v in fields.items() if k not in self.BLOBS)
         body["_b"] = [len(b) for b in blobs]
         head = msgpack.packb(body, use_bin_type=True)
         return b"".join([_HEAD.pack(len(head)), head, *blobs])
@@ -422,36 +420,27 @@ class Clock(Message):
     end: float
 
 
-@dataclass(frozen=True)
-class Diag(Message):
-    """A follower's per-step diagnostics (estimates, set points, filter), for metrics and logs.
+STEP_SCHEMA: dict[str, Callable[[Any], Any]] = {  # the validators of common.step.StepRecord's fields
+    "mode": _text, "stage": _count, "setpoint": _vec(2, _num), "est": _vec(3, _nan_ok), "in_view": _flag,
+    "u_nominal": _vec(2, _nan_ok), "h": _vec(4, _nan_ok), "active": _vec(4, _flag), "modified": _flag,
+    "slack": _nan_ok, "solve_us": _nan_ok,
+}
 
-    est = (L, alpha, phi) estimates and h = h1..h4 the filter saw; NaN when there were none.
-    """
+
+@dataclass(frozen=True)
+class Diag(Message, StepRecord):
+    """A follower's step record (common.step.StepRecord: estimates, set points, filter) with its
+    robot, sequence number and stamp, the command it applied and its timings, for metrics and logs."""
 
     KIND: ClassVar[str] = "diag"
     SCHEMA: ClassVar[dict] = {
-        "robot": _count, "seq": _count, "stamp": _num, "mode": _text, "stage": _count,
-        "setpoint": _vec(2, _num), "est": _vec(3, _nan_ok), "in_view": _flag,
-        "u": _vec(2, _num), "u_nominal": _vec(2, _nan_ok), "h": _vec(4, _nan_ok),
-        "active": _vec(4, _flag), "modified": _flag, "slack": _nan_ok, "solve_us": _nan_ok,
-        "box": _vec(4, _nan_ok), "leader_age_s": _nan_ok, "compute_ms": _nan_ok,
+        "robot": _count, "seq": _count, "stamp": _num, **STEP_SCHEMA,
+        "u": _vec(2, _num), "box": _vec(4, _nan_ok), "leader_age_s": _nan_ok, "compute_ms": _nan_ok,
     }
     robot: int
     seq: int
     stamp: float
-    mode: str
-    stage: int
-    setpoint: tuple  # (L_d [m], alpha_d [rad])
-    est: tuple
-    in_view: bool
-    u: tuple
-    u_nominal: tuple
-    h: tuple
-    active: tuple
-    modified: bool
-    slack: float
-    solve_us: float
+    u: tuple  # the applied command [v, omega]
     box: tuple  # tracker box (x0, y0, x1, y1) [px], NaN when none
     leader_age_s: float
     compute_ms: float  # frame received -> command published

@@ -14,7 +14,6 @@ import argparse
 import ctypes
 import gc
 import json
-import math
 import os
 import signal
 import subprocess
@@ -28,9 +27,11 @@ import numpy as np
 
 from common.bus import Bus, Keys
 from common.config import ConfigError, FovguardConfig, load_config
-from common.geometry import Pose, pair_state
+from common.geometry import Pose
 from common.messages import Diag, Stats, Truth
+from common.mission import StageSchedule
 from common.security import SessionSecurity, Topology, load_identity, session_security
+from common.step import StepLog, StepRecord
 from deploy.cpu_latency import realtime_cpu_latency
 from deploy.errors import UsageError, out_dir
 from deploy.processes import free_port
@@ -231,38 +232,20 @@ class RunRecord:
         with self._lock:
             self.stats[m.source] = m
 
-    def arrays(self, cfg: FovguardConfig) -> dict:
-        """Per-tick arrays in sim/metrics.py's layout (truth from the sim, the rest from the robots)."""
+    def steps(self, cfg: FovguardConfig) -> tuple[StepLog, int]:
+        """The per-tick log (truth from the sim, the followers' Diag records) and how many
+        follower steps had no Diag."""
         with self._lock:
-            stamps = sorted(self.truth)
-            truth = [self.truth[t] for t in stamps]
+            truth = [self.truth[t] for t in sorted(self.truth)]
             diag = dict(self.diag)
-        from common.mission import StageSchedule
-
         sched = StageSchedule.from_config(cfg.scenario)
-        P = self.n - 1
-        a = {k: [] for k in ("t", "poses", "truth", "setpoint", "stage", "modified", "slack", "h", "est", "in_view",
-                             "solve_us", "mode")}
-        missing = 0
-        for t, tr in zip(stamps, truth):
-            poses = [Pose(*p) for p in tr.poses]
-            a["t"].append(t)
-            a["poses"].append([tuple(p) for p in poses])
-            a["truth"].append([tuple(pair_state(poses[i - 1], poses[i], cfg.controller.d_m)) for i in range(1, self.n)])
-            a["setpoint"].append([sched.setpoint_at(t)] * P)
-            a["stage"].append(sched.index_at(t))
-            row = [diag.get((i, t)) for i in range(1, self.n)]
-            missing += sum(d is None for d in row)
-            a["modified"].append([bool(d and d.modified) for d in row])
-            a["slack"].append([d.slack if d else 0.0 for d in row])
-            a["h"].append([d.h if d else (math.nan,) * 4 for d in row])
-            a["est"].append([d.est if d else (math.nan,) * 3 for d in row])
-            a["in_view"].append([bool(d and d.in_view) for d in row])
-            a["solve_us"].append([d.solve_us if d else 0.0 for d in row])
-            a["mode"].append([d.mode if d else "no_diag" for d in row])
-        out = {k: np.asarray(v, dtype=object if k == "mode" else float) for k, v in a.items()}
-        out["missing_diag"] = missing
-        return out
+        log, missing = StepLog(cfg.controller.d_m), 0
+        for tr in truth:
+            t, stage = tr.stamp, sched.index_at(tr.stamp)
+            records = [diag.get((i, t)) or StepRecord.missing(stage, sched.setpoint_at(t)) for i in range(1, self.n)]
+            missing += sum(r.mode == "no_diag" for r in records)
+            log.add(t, [Pose(*p) for p in tr.poses], stage, records)
+        return log, missing
 
     def counters(self) -> dict[str, dict]:
         with self._lock:
@@ -474,21 +457,21 @@ def launch(args: argparse.Namespace) -> dict:
             bus.close()
     for line in launcher.died(codes):
         print(f"fovguard launch: {line}", file=sys.stderr)
-    a = record.arrays(cfg)
+    steps, missing_diag = record.steps(cfg)
+    a = steps.arrays()
     if len(a["t"]) < 2:
         raise RunFailed(f"the run produced no ground truth (exit codes {codes}); see the logs in {out / 'logs'}")
     summary = summarise(counters, rejected)
     metrics = compute_metrics(a, cfg, args.controller, args.estimator, args.robots, links=summary.pop("links"))
     metrics.update(summary)
-    gaps = run_gaps(counters, int(a["missing_diag"]))
+    gaps = run_gaps(counters, missing_diag)
     metrics.update({"env": args.env, "clock": cfg.runtime.clock, "run": run, "interrupted": stop.is_set(),
                     "completed": bool(ok) and all(c == 0 for c in codes.values()) and gaps["accounted"],
-                    "gaps": gaps, "missing_diag_steps": int(a["missing_diag"]), "exit_codes": codes,
+                    "gaps": gaps, "missing_diag_steps": missing_diag, "exit_codes": codes,
                     "link_config": {"drop_prob": cfg.link.drop_prob, "latency_ms": cfg.link.latency_ms,
                                     "jitter_ms": cfg.link.jitter_ms}, "counters": counters})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    np.savez_compressed(out / "record.npz", **{k: np.asarray(v, dtype=str if k == "mode" else float)
-                                                for k, v in a.items() if k != "missing_diag"})
+    np.savez_compressed(out / "record.npz", **a)
     plot_pairs({args.controller: a}, cfg, out / "pairs.png",
                title=f"{args.robots} robots, {args.env}, {args.controller}, {args.estimator}, {cfg.runtime.clock}, "
                      f"drop {cfg.link.drop_prob:g}, latency {cfg.link.latency_ms:g} ms")

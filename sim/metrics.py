@@ -1,9 +1,8 @@
 """Run metrics from ground truth: the metrics.json schema shared by every kind of run.
 
-Input is a dict of per-step arrays (ChainLog.arrays() or the distributed launcher's record):
-    t (T,), truth (T, P, 3) true L, alpha, phi per pair, setpoint (T, P, 2), stage (T,),
-    modified (T, P), slack (T, P), h (T, P, 4) (optional), est (T, P, 3) (optional),
-    in_view (T, P) (optional), solve_us (T, P) (optional).
+Input is a dict of per-step arrays in record.npz's layout (common.step.StepLog.arrays(): the
+kinematic chain's and the launcher's); used: t, truth, setpoint, stage, modified, slack and,
+when present, est, in_view and solve_us.
 The FOV violation is judged on the camera's own safe set (D_min <= L <= D_max,
 |phi| <= psi_max), not the filter's shrunk one.
 """
@@ -15,6 +14,7 @@ import math
 import numpy as np
 
 from common.config import FovguardConfig
+from common.geometry import fov_barriers
 
 SETTLE_WINDOW_S = 5.0  # "after settling" = the last SETTLE_WINDOW_S seconds of each stage
 
@@ -26,9 +26,9 @@ def _safe(x: float) -> float | None:
 
 def barriers(truth: np.ndarray, cfg: FovguardConfig) -> np.ndarray:
     """True h1..h4 (T, P, 4) on the camera's safe set [m, m, rad, rad]."""
-    L, phi = truth[..., 0], truth[..., 2]
-    psi, cam = cfg.camera.psi_max_rad, cfg.camera
-    return np.stack([L - cam.depth_min_m, cam.depth_max_m - L, phi + psi, psi - phi], axis=-1)
+    cam = cfg.camera
+    return np.stack(fov_barriers(truth[..., 0], truth[..., 2], cam.depth_min_m, cam.depth_max_m, cam.psi_max_rad),
+                    axis=-1)
 
 
 def violations(truth: np.ndarray, cfg: FovguardConfig) -> np.ndarray:

@@ -1,5 +1,6 @@
 """Wire messages: round trips, schema version and kind, garbage and truncation are DecodeError only."""
 
+import dataclasses
 import math
 
 import msgpack
@@ -11,6 +12,7 @@ from hypothesis import strategies as st
 from common.messages import (
     ALL_MESSAGES,
     SCHEMA_VERSION,
+    STEP_SCHEMA,
     Camera,
     Clock,
     CmdVel,
@@ -21,6 +23,7 @@ from common.messages import (
     Stats,
     Truth,
 )
+from common.step import STEP_FIELDS
 
 NAN = math.nan
 
@@ -47,8 +50,10 @@ def _examples():
         State(0, 5, 0.2, 0.3, 0.1, -3.0, 7),
         Truth(9, 0.3, ((0.0, 1.0, 0.2), (1.0, 2.0, 0.3)), (False, True)),
         Clock(1, 0.033, "running", "lockstep", 9, 70.0),
-        Diag(2, 1, 0.1, "tracking", 1, (1.5, 1.0), (1.5, NAN, 0.1), True, (0.3, 0.1), (0.4, 0.2),
-             (1.0, 6.0, 0.5, 0.4), (False, False, True, False), True, 0.0, 12.0, (1.0, 2.0, 30.0, 40.0), 0.03, 1.2),
+        Diag(robot=2, seq=1, stamp=0.1, mode="tracking", stage=1, setpoint=(1.5, 1.0), est=(1.5, NAN, 0.1),
+             in_view=True, u=(0.3, 0.1), u_nominal=(0.4, 0.2), h=(1.0, 6.0, 0.5, 0.4),
+             active=(False, False, True, False), modified=True, slack=0.0, solve_us=12.0,
+             box=(1.0, 2.0, 30.0, 40.0), leader_age_s=0.03, compute_ms=1.2),
         Stats("robot/1", 2.0, {"frames": 10, "skipped": 0, "rate": 29.5}),
     ]
 
@@ -251,3 +256,8 @@ def test_camera_frames_of_another_encoder_take_the_generic_path():
         for value in _TRICKY:
             _check_short_path_agrees(_frame({**body, key: value}, blobs))
         _check_short_path_agrees(_frame({k: v for k, v in body.items() if k != key}, blobs))
+
+
+def test_diag_is_the_step_record_with_its_robot_stamp_and_timings():
+    assert tuple(STEP_SCHEMA) == STEP_FIELDS
+    assert set(Diag.SCHEMA) == {f.name for f in dataclasses.fields(Diag)} >= set(STEP_FIELDS)

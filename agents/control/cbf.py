@@ -31,6 +31,7 @@ import osqp
 from scipy import sparse
 
 from common.config import ActuatorConfig, CameraConfig, CBFConfig, ControllerConfig
+from common.geometry import fov_barriers
 
 
 class Measurement(NamedTuple):
@@ -63,8 +64,7 @@ class SafeSet:
 
     def barriers(self, L: float, phi: float) -> tuple[float, float, float, float]:
         """h1..h4; all >= 0 inside the set."""
-        psi = self.psi - math.atan2(self.r, L)
-        return (L - self.L_min, self.L_max - L, phi + psi, psi - phi)
+        return fov_barriers(L, phi, self.L_min, self.L_max, self.psi - math.atan2(self.r, L))
 
     def width_gain(self, L: float) -> float:
         """k = d/dL of the bearing bound psi - atan(r / L): r / (L^2 + r^2) [rad/m]."""
