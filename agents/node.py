@@ -37,7 +37,7 @@ from agents.admission import LeaderGate, SimClock
 from agents.core import FollowerCore, LeaderCore, LeaderState, Odometry, StepOutput
 from agents.perception.estimate import TIMED_PARTS
 from common.bus import Bus
-from common.config import FovguardConfig
+from common.config import ConfigError, FovguardConfig
 from common.geometry import PairState, Pose, pair_state
 from common.link import LinkImpairment
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth, new_incarnation
@@ -51,6 +51,12 @@ WAKE_S = 0.1  # the loop looks at its clocks at least this often [s]
 LAST_INPUT_WAIT_S = 1.0  # after the planned 'done', the longest wait for the last tick's input [s]
 
 
+def require_model(estimator: str, model_path: str | None) -> None:
+    """ConfigError (a one-line CLI error) when a follower's learned estimator has no model file."""
+    if estimator == "learned" and not model_path:
+        raise ConfigError("--estimator learned needs --model PATH")
+
+
 def make_estimator(kind: str, cfg: FovguardConfig, model_path: str | None, seed: int):
     """'learned' (MLP + double box, needs model_path) or the explicit truth-fed 'oracle'."""
     if kind == "oracle":
@@ -61,8 +67,7 @@ def make_estimator(kind: str, cfg: FovguardConfig, model_path: str | None, seed:
     if kind == "learned":
         from agents.perception.estimator import LearnedEstimator
 
-        if not model_path:
-            raise ValueError("--estimator learned needs --model PATH")
+        require_model(kind, model_path)
         learned = LearnedEstimator(model_path, cfg)
         learned.warm_up()  # before the process announces itself: the first frame is then a usual one
         return learned
@@ -115,7 +120,7 @@ class AgentNode:
             self.core = LeaderCore(cfg, route)
             self.gate = None
         else:
-            self.estimator = make_estimator(estimator, cfg, model_path, seed=cfg.sim.seed + robot)
+            self.estimator = make_estimator(estimator, cfg, model_path, seed=cfg.estimator.oracle_seed + robot)
             self.core = FollowerCore(cfg, controller, self.estimator)
             self.link = LinkImpairment.from_config(cfg.link, seed=cfg.link.seed + robot)
             self.gate = LeaderGate(silence_s=cfg.link.stale_after_s)
@@ -140,9 +145,14 @@ class AgentNode:
             self.count["max_input_gap_ms"] = max(self.count["max_input_gap_ms"], 1e3 * (now - self._input_at))
         self._input_at = now
 
-    def _on_odom(self, m: Odom) -> None:
-        if m.robot != self.i:
+    def _own(self, robot: int) -> bool:
+        """Whether a message names this robot; one naming another is counted and dropped."""
+        if robot != self.i:
             self.count["foreign"] += 1
+        return robot == self.i
+
+    def _on_odom(self, m: Odom) -> None:
+        if not self._own(m.robot):
             return
         with self._cv:
             if not self._admit(m.stamp, "odom"):
@@ -156,8 +166,7 @@ class AgentNode:
                 self._cv.notify_all()
 
     def _on_camera(self, m: Camera) -> None:
-        if m.robot != self.i:
-            self.count["foreign"] += 1
+        if not self._own(m.robot):
             return
         now = time.perf_counter()
         with self._cv:

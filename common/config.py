@@ -6,6 +6,7 @@ so a typo in a TOML file is an error that names the key instead of a silently ig
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import tomllib
@@ -160,7 +161,7 @@ class LinkConfig(_Model):
     drop_prob: float = Field(0.0, ge=0.0, le=1.0)
     latency_ms: float = Field(0.0, ge=0.0, le=5000.0)
     jitter_ms: float = Field(0.0, ge=0.0, le=5000.0)
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, description="drops and jitter: follower i's link draws from seed + i")
     stale_after_s: float = Field(0.5, gt=0.0, le=60.0, description="older leader state is stale")
 
 
@@ -176,6 +177,7 @@ class EstimatorConfig(_Model):
     image_size_px: int = Field(88, ge=8, le=512)
     noise_L_std_m: float = Field(0.0, ge=0.0, le=1.0, description="kinematic chain: noise on L")
     noise_phi_std_rad: float = Field(0.0, ge=0.0, le=0.5, description="kinematic chain: noise on phi")
+    oracle_seed: int = Field(0, ge=0, description="the oracle's noise: follower i draws from oracle_seed + i")
 
 
 class PerceptionConfig(_Model):
@@ -221,7 +223,6 @@ class SimConfig(_Model):
     """Fixed-step simulation."""
 
     dt_s: float = Field(1.0 / 30.0, gt=0.0, le=0.5)
-    seed: int = Field(0, ge=0)
 
 
 class BusConfig(_Model):
@@ -368,3 +369,34 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
             node = node.setdefault(key, {})
         node[leaf] = value
     return config_from_dict(data)
+
+
+def dump_config(cfg: FovguardConfig) -> str:
+    """cfg as a TOML file that load_config reads back to an equal configuration (unset values left out)."""
+    lines: list[str] = []
+
+    def value(v: object) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)  # floats round-trip; inf and nan are TOML too
+        if isinstance(v, str):
+            return json.dumps(v)  # a TOML basic string
+        return "[" + ", ".join(value(x) for x in v) + "]"
+
+    def table(name: str, data: dict) -> None:
+        scalars = {k: v for k, v in data.items() if v is not None and not isinstance(v, dict)
+                   and not (isinstance(v, (list, tuple)) and v and isinstance(v[0], dict))}
+        lines.append(f"[{name}]")
+        lines.extend(f"{k} = {value(v)}" for k, v in scalars.items())
+        for k, v in data.items():
+            if isinstance(v, dict):
+                table(f"{name}.{k}", v)
+            elif k not in scalars and v is not None:
+                for item in v:
+                    lines.append(f"[[{name}.{k}]]")
+                    lines.extend(f"{ik} = {value(iv)}" for ik, iv in item.items() if iv is not None)
+
+    for name, section in cfg.model_dump().items():
+        table(name, section)
+    return "\n".join(lines) + "\n"

@@ -29,6 +29,11 @@ class OvalRoute:
     cx: float = 0.0
     cy: float = 0.0
 
+    @classmethod
+    def from_config(cls, cfg: ScenarioConfig) -> "OvalRoute":
+        """The scenario's route, centred at the origin."""
+        return cls(cfg.route_straight_m, cfg.route_radius_m)
+
     @property
     def length_m(self) -> float:
         return 2.0 * self.straight_m + 2.0 * math.pi * self.radius_m

@@ -43,12 +43,12 @@ def run_chain(
     if n_robots < 2:
         raise ValueError("a chain needs at least 2 robots")
     sc, d, dt = cfg.scenario, cfg.controller.d_m, cfg.sim.dt_s
-    route = route or OvalRoute(sc.route_straight_m, sc.route_radius_m)
+    route = route or OvalRoute.from_config(sc)
     poses = start_poses(cfg, route, n_robots)
     leader = LeaderCore(cfg, route)
     est_cfg = cfg.estimator
     oracles = [
-        OracleEstimator(cfg, est_cfg.noise_L_std_m, est_cfg.noise_phi_std_rad, seed=cfg.sim.seed + i)
+        OracleEstimator(cfg, est_cfg.noise_L_std_m, est_cfg.noise_phi_std_rad, seed=cfg.estimator.oracle_seed + i)
         for i in range(1, n_robots)
     ]
     cores = [FollowerCore(cfg, controller, o) for o in oracles]

@@ -203,7 +203,7 @@ def _security_cost(runs: dict[bool, list[dict]]) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     from deploy.cli import UsageError
-    from deploy.launch import config_from_args
+    from deploy.run_config import config_from_args
 
     if args.pairs < 1:
         raise UsageError(f"--pairs must be at least 1, got {args.pairs}")

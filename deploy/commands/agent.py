@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from deploy.launch import add_config_arguments, config_from_args, run_agent
+from agents.node import require_model
+from deploy.nodes import run_agent
+from deploy.run_config import add_config_arguments, config_from_args
 
 NAME = "agent"
 HELP = "run one robot process: perception, formation controller, CBF filter over the bus"
@@ -29,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"robot {args.id} needs --leader (only robot 0 drives the route)")
     if args.listen:
         raise UsageError("--listen is the simulator's: a robot only connects (--connect its hub or router)")
-    if args.estimator == "learned" and args.leader is not None and not args.model:
-        raise UsageError("--estimator learned needs --model PATH")
+    if args.leader is not None:
+        require_model(args.estimator, args.model)
     cfg = config_from_args(args, {"runtime.clock": "lockstep"} if args.lockstep else None)
     return run_agent(cfg, args.id, args.leader, args.controller, args.estimator, args.model, args.rerun)

@@ -8,7 +8,9 @@ import sys
 
 from common.messages import MAX_ROBOTS
 from deploy.errors import UsageError
-from deploy.launch import RunFailed, add_config_arguments, launch
+from deploy.launch import launch
+from deploy.processes import RunFailed
+from deploy.run_config import add_config_arguments
 
 NAME = "launch"
 HELP = "run the simulator and N robot processes locally; write DIR/metrics.json, pairs.png, run.rrd"
@@ -25,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency-ms", type=float, help="latency of every leader-to-follower state link [ms]")
     p.add_argument("--jitter-ms", type=float, help="jitter (uniform +-) of every state link [ms]")
     p.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock instead of real time")
-    p.add_argument("--seed", type=int, default=0, help="simulator seed (camera noise)")
+    p.add_argument("--camera-seed", type=int, default=0, help="seed of the simulator's camera noise")
     p.add_argument("--port", type=int, help="loopback port of the simulator's endpoint (default: a free one)")
     p.add_argument("--no-rrd", action="store_true", help="do not record run.rrd")
     p.add_argument("--out", required=True, help="output directory")
