@@ -139,12 +139,15 @@ def flows(keys: Keys, t: Topology) -> list[Flow]:
         return Flow(direction, remote, "token", keys.alive(name), keys.all_alive())
 
     out: list[Flow] = []
-    if t.role == "sim":
+    def robots(whose: str) -> range:
         if t.n_robots is None or t.n_robots < 1:
-            raise ConfigError("security: the sim's policy needs the number of robots")
+            raise ConfigError(f"security: {whose} policy needs the number of robots")
+        return range(t.n_robots)
+
+    if t.role == "sim":
         out += [data("out", "launcher", keys.truth()), data("out", "launcher", keys.stats("sim"), keys.all_stats()),
                 token("out", "launcher", "sim")]
-        for i in range(t.n_robots):
+        for i in robots("the sim's"):
             r = f"robot-{i}"
             out += [data("out", r, keys.camera(i)), data("out", r, keys.odom(i)), data("out", r, keys.clock()),
                     data("in", r, keys.cmd_vel(i)), token("out", r, "sim"), token("in", r, f"robot/{i}")]
@@ -168,11 +171,9 @@ def flows(keys: Keys, t: Topology) -> list[Flow]:
             if t.truth_for_robots:
                 out.append(data("in", "sim", keys.truth()))
     elif t.role == "launcher":
-        if t.n_robots is None or t.n_robots < 1:
-            raise ConfigError("security: the launcher's policy needs the number of robots")
         out += [data("in", "sim", keys.truth()), data("in", "sim", keys.stats("sim"), keys.all_stats()),
                 token("in", "sim", "sim")]
-        for i in range(t.n_robots):
+        for i in robots("the launcher's"):
             r = f"robot-{i}"
             out += [data("in", r, keys.diag(i)), data("in", r, keys.stats(f"robot/{i}"), keys.all_stats()),
                     token("in", r, f"robot/{i}")]

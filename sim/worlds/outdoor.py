@@ -16,7 +16,7 @@ from common.config import FovguardConfig
 from common.mission import OvalRoute
 from sim.camera import Lighting
 from sim.worlds import textures as tx
-from sim.worlds.scene import Builder, Footprints, WorldSpec, route_frame
+from sim.worlds.scene import Builder, Footprints, TreeRow, WorldSpec, route_frame, scatter_trees
 
 STREET_HALF_M = 1.7
 KERB_M = 0.15
@@ -49,9 +49,8 @@ def ground_texture(route: OvalRoute, extent_m: float, px: int = TEXTURE_PX) -> n
 
 
 def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
-    sc = cfg.scenario
-    route = OvalRoute(sc.route_straight_m, sc.route_radius_m)
-    extent = sc.route_straight_m / 2 + sc.route_radius_m + 16.0
+    route = OvalRoute.from_config(cfg.scenario)
+    extent = route.straight_m / 2 + route.radius_m + 16.0
     fp = Footprints()
     rng = np.random.default_rng(6)
 
@@ -59,7 +58,7 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
     walls = [b.texture(tx.house_wall(30 + k, col)) for k, col in
              enumerate([(0.45, 0.4, 0.35), (0.3, 0.33, 0.4), (0.5, 0.45, 0.42)])]
     roofs = [(0.25, 0.1, 0.08, 1.0), (0.12, 0.12, 0.14, 1.0), (0.2, 0.16, 0.12, 1.0)]
-    n_houses = max(6, int(route.length_m * (1 + 7.0 / sc.route_radius_m) / 9.0))
+    n_houses = max(6, int(route.length_m * (1 + 7.0 / route.radius_m) / 9.0))
     houses: list[list] = [[], [], []]
     for k in range(n_houses):
         s = route.length_m * (k + 0.5) / n_houses
@@ -76,8 +75,8 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
             b.boxes(items, (1.0, 1.0, 1.0, 1.0), walls[j])
 
     # Fences along the lots (gaps at the driveways), trees on the lawns, street lamps.
-    fence, posts, trunks, crowns, poles, lamps = [], [], [], [], [], []
-    n_seg = max(8, int(route.length_m * (1 + FENCE_LAT_M / sc.route_radius_m) / 1.4))
+    fence, posts, poles, lamps = [], [], [], []
+    n_seg = max(8, int(route.length_m * (1 + FENCE_LAT_M / route.radius_m) / 1.4))
     for k in range(n_seg):
         if k % 5 == 2:
             continue  # gate
@@ -91,15 +90,9 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
         fp.rects.append((cx, cy, yaw, half[0], half[1]))
     b.boxes(fence, (0.35, 0.3, 0.26, 1.0))
     b.cylinders(posts, (0.5, 0.48, 0.45, 1.0))
-    for k in range(14):
-        s = route.length_m * (k + rng.random() * 0.6) / 14
-        x, y, _ = route_frame(route, s, FENCE_LAT_M + 0.9 + 0.4 * rng.random())
-        if fp.blocked(x, y, 0.5):
-            continue
-        h = 2.0 + rng.random()
-        trunks.append(((x, y, h / 2), 0.14, h))
-        crowns.append(((x, y, h + 0.5), 0.8 + 0.4 * rng.random()))
-        fp.circles.append((x, y, 0.25))
+    trunks, crowns = scatter_trees(route, rng, fp, TreeRow(
+        n=14, jitter=0.6, lateral=FENCE_LAT_M + 0.9, lateral_span=0.4, clearance=0.5, height=2.0, trunk_radius=0.14,
+        crown_up=0.5, crown=0.8, crown_span=0.4, footprint=0.25))
     for k in range(0, int(route.length_m), 8):
         x, y, _ = route_frame(route, k + 1.0, SIDEWALK_OUT_M - 0.25)
         poles.append(((x, y, 1.6), 0.05, 3.2))

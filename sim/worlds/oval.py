@@ -16,7 +16,7 @@ from common.config import FovguardConfig
 from common.mission import OvalRoute
 from sim.camera import Lighting
 from sim.worlds import textures as tx
-from sim.worlds.scene import Builder, Footprints, WorldSpec, route_frame
+from sim.worlds.scene import Builder, Footprints, TreeRow, WorldSpec, route_frame, scatter_trees
 
 TRACK_HALF_M = 1.6  # asphalt half-width
 KERB_M = 0.3
@@ -52,14 +52,13 @@ def ground_texture(route: OvalRoute, extent_m: float, px: int = TEXTURE_PX) -> n
 
 
 def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
-    sc = cfg.scenario
-    route = OvalRoute(sc.route_straight_m, sc.route_radius_m)
-    extent = sc.route_straight_m / 2 + sc.route_radius_m + 14.0
+    route = OvalRoute.from_config(cfg.scenario)
+    extent = route.straight_m / 2 + route.radius_m + 14.0
     fp = Footprints()
 
     # Outer wall of advertising boards, one segment per ~1.5 m of route.
     boards: list[list] = [[], [], []]
-    n_seg = max(8, int(route.length_m * (1 + WALL_LAT_M / sc.route_radius_m) / 1.5))
+    n_seg = max(8, int(route.length_m * (1 + WALL_LAT_M / route.radius_m) / 1.5))
     for k in range(n_seg):
         s0, s1 = route.length_m * k / n_seg, route.length_m * (k + 1) / n_seg
         x0, y0, _ = route_frame(route, s0, WALL_LAT_M)
@@ -72,7 +71,7 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
         b.boxes(items, (1.0, 1.0, 1.0, 1.0), b.texture(tx.billboard(20 + k)))
 
     # Grandstand behind the top straight (stepped), pit building behind the bottom straight.
-    S, R = sc.route_straight_m, sc.route_radius_m
+    S, R = route.straight_m, route.radius_m
     steps = [((0.0, R + 4.5 + 0.8 * j, 0.3 + 0.3 * j), (S / 2 + 1.5, 0.4, 0.3 + 0.3 * j), 0.0) for j in range(4)]
     b.boxes(steps, (0.55, 0.57, 0.62, 1.0))
     b.boxes([((0.0, R + 8.2, 2.0), (S / 2 + 1.5, 0.2, 2.0), 0.0)], (0.2, 0.3, 0.6, 1.0))
@@ -83,16 +82,9 @@ def build(b: Builder, cfg: FovguardConfig) -> WorldSpec:
 
     # Trees around the track beyond the wall and the buildings.
     rng = np.random.default_rng(5)
-    trunks, crowns = [], []
-    for k in range(18):
-        s = route.length_m * (k + rng.random() * 0.5) / 18
-        x, y, _ = route_frame(route, s, WALL_LAT_M + 2.5 + 4.0 * rng.random())
-        if fp.blocked(x, y, 0.8):
-            continue
-        h = 1.5 + rng.random()
-        trunks.append(((x, y, h / 2), 0.15, h))
-        crowns.append(((x, y, h + 0.6), 0.9 + 0.3 * rng.random()))
-        fp.circles.append((x, y, 0.3))
+    trunks, crowns = scatter_trees(route, rng, fp, TreeRow(
+        n=18, jitter=0.5, lateral=WALL_LAT_M + 2.5, lateral_span=4.0, clearance=0.8, height=1.5, trunk_radius=0.15,
+        crown_up=0.6, crown=0.9, crown_span=0.3, footprint=0.3))
     b.cylinders(trunks, (0.4, 0.26, 0.13, 1.0))
     b.spheres(crowns, (0.15, 0.45, 0.15, 1.0))
     return WorldSpec("oval", route, LIGHT, ground_texture(route, extent), tx.sky(day=True, seed=3), extent,

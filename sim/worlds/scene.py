@@ -171,3 +171,37 @@ def route_frame(route: OvalRoute, s: float, lateral: float) -> tuple[float, floa
     route heading there [rad]. The route runs counter-clockwise, so outside is to the right."""
     ps = route.pose_at(s)
     return ps.x + lateral * math.sin(ps.theta), ps.y - lateral * math.cos(ps.theta), ps.theta
+
+
+@dataclass(frozen=True)
+class TreeRow:
+    """Trees along the route [m]: n of them, each placed (k + jitter u) / n of a lap along it and
+    lateral + lateral_span u outside it, none within clearance of solid scenery; heights
+    height + u, crowns of radius crown + crown_span u, crown_up above the trunk (u uniform in [0, 1))."""
+
+    n: int
+    jitter: float
+    lateral: float
+    lateral_span: float
+    clearance: float
+    height: float
+    trunk_radius: float
+    crown_up: float
+    crown: float
+    crown_span: float
+    footprint: float
+
+
+def scatter_trees(route: OvalRoute, rng: np.random.Generator, fp: Footprints, row: TreeRow) -> tuple[list, list]:
+    """Trunks (cylinders) and crowns (spheres) of a row of trees; their footprints go into fp."""
+    trunks, crowns = [], []
+    for k in range(row.n):
+        s = route.length_m * (k + rng.random() * row.jitter) / row.n
+        x, y, _ = route_frame(route, s, row.lateral + row.lateral_span * rng.random())
+        if fp.blocked(x, y, row.clearance):
+            continue
+        h = row.height + rng.random()
+        trunks.append(((x, y, h / 2), row.trunk_radius, h))
+        crowns.append(((x, y, h + row.crown_up), row.crown + row.crown_span * rng.random()))
+        fp.circles.append((x, y, row.footprint))
+    return trunks, crowns
