@@ -11,14 +11,17 @@ came back (a leader not cut lost its odometry for 10 s of an 8 s cut of the last
 whereas a client only ever reconnects to its hub. Multicast scouting stays off unless
 configured, so concurrent runs on one host only meet through explicit endpoints.
 
-Quality of service (`STREAM_QOS`): every stream drops rather than blocks under congestion, so a
-slow or cut link never stalls its publisher (with `CongestionControl.BLOCK` one robot's cut froze
-the simulator's loop until Zenoh closed the link 5 s later). The newest sample is what matters on
-every key: a frame, an odometry reading, a command or a state replaced by a newer one is worth
-nothing. Express (no batching) on the real-time keys; priorities keep commands and states ahead
-of frames on a shared link. The lease is `BusConfig.lease_ms` (1 s, keep-alive every quarter),
-so a lost node is noticed within about a second, and a node retries its hub every half second at
-most, so it is back on the bus within about a second of its link's return.
+Quality of service (`STREAM_QOS`): on the real-time clock every stream drops rather than blocks
+under congestion, so a slow or cut link never stalls its publisher (with `CongestionControl.BLOCK`
+one robot's cut froze the simulator's loop until Zenoh closed the link 5 s later). The lockstep
+clock waits for every robot anyway and must lose nothing to stay reproducible, so its processes
+publish with BLOCK (`Bus(lossless=True)`), released at the latest when the lease closes a cut
+link. The newest sample is what matters on every key: a frame, an odometry reading, a command or
+a state replaced by a newer one is worth nothing. Express (no batching) on the real-time keys;
+priorities keep commands and states ahead of frames on a shared link. The lease is
+`BusConfig.lease_ms` (1 s, keep-alive every quarter), so a lost node is noticed within about a
+second, and a node retries its hub every half second at most, so it is back on the bus within
+about a second of its link's return.
 
 A subscription names its message class: payloads that fail to decode or validate are dropped
 and counted in `Bus.rejected` (per key expression), never raised; an exception in a handler
@@ -132,9 +135,11 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"],
         z.insert_json5("connect/retry", json.dumps(retry))
         z.insert_json5("transport/link/tx/lease", json.dumps(lease))
         z.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
-        # A dropped sample waits at most 1 ms (a fragmented frame 5 ms) for room in a full queue.
+        # A dropped sample waits at most 1 ms (a fragmented frame 5 ms) for room in a full queue; a
+        # blocked publisher (lockstep) at most one lease, then the link is closed.
         z.insert_json5("transport/link/tx/queue/congestion_control/drop",
                        json.dumps({"wait_before_drop": 1000, "max_wait_before_drop_fragments": 5000}))
+        z.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close", json.dumps(1000 * lease))
     except zenoh.ZError as err:
         raise ConfigError(f"bus: bad endpoint in listen={listen} connect={connect}: {err}") from None
     if security is not None:  # a client's every link goes to its router: the hub, or the router of client mode
@@ -179,8 +184,10 @@ class Bus:
     """One process's Zenoh session with typed publish/subscribe and payload counters."""
 
     def __init__(self, cfg: BusConfig, role: Literal["hub", "node"], name: str, timeout_s: float = 30.0,
-                 security: SessionSecurity | None = None) -> None:
+                 security: SessionSecurity | None = None, lossless: bool = False) -> None:
+        """lossless: publishers block instead of dropping under congestion (the lockstep clock's choice)."""
         self.cfg = cfg
+        self._congestion = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
         self.keys = Keys(cfg.run)
         self.name = name
         self.session = open_session(cfg, role, timeout_s, security)
@@ -208,7 +215,7 @@ class Bus:
         if pub is None:
             priority, express = STREAM_QOS.get(key.rsplit("/", 1)[-1], DEFAULT_QOS)
             pub = self.session.declare_publisher(key, express=express, priority=priority,
-                                                 congestion_control=zenoh.CongestionControl.DROP)
+                                                 congestion_control=self._congestion)
             self._publishers[key] = pub
         return pub
 

@@ -53,7 +53,8 @@ def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun
 
     stop = stop_on_signals()
     with (realtime_cpu_latency(cfg.runtime, "fovguard sim"),
-          Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s, security=security) as bus):
+          Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s, security=security,
+              lossless=cfg.runtime.clock == "lockstep") as bus):
         node = SimNode(cfg, env, robots, bus, duration_s, Recorder(cfg.bus.run, rerun), seed=camera_seed)
         freeze_startup_objects()
         bus.announce()
@@ -87,7 +88,8 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
     stop = stop_on_signals()
     route = OvalRoute.from_config(cfg.scenario)
     with (realtime_cpu_latency(cfg.runtime, f"fovguard agent {robot}"),
-          Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s, security=security) as bus):
+          Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s, security=security,
+              lossless=cfg.runtime.clock == "lockstep") as bus):
         try:
             node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun))
         except (ValueError, OSError) as err:  # a model file that is missing, unreadable or not a model
