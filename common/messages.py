@@ -234,8 +234,8 @@ class Camera(Message):
         """Message.decode, through a short path when the payload is a well-formed frame.
 
         Frames are the bulk of the traffic, and they arrive on a thread woken from idle, where
-        every Python call runs from cold caches: there the generic field-by-field checks take
-        55-75 us of a 96 kB frame's trip. `from_arrays` writes the header's numbers at full
+        every Python call runs from cold caches: there the generic field-by-field checks are a
+        large share of a frame's trip (docs/results.md). `from_arrays` writes the header's numbers at full
         width (the same msgpack map), so one struct unpack at fixed offsets reads such a frame.
         Anything else (another encoder's header, any defect) takes the generic path and its error."""
         msg = cls._decode_well_formed(data)

@@ -5,7 +5,7 @@ every CPU's idle state within that exit latency [us]; with 0 an idle CPU polls i
 halting (the usual set-up of real-time control loops, as cyclictest does). Why here: a robot
 process is idle between camera frames (33 ms at 30 Hz), and a CPU woken from a halt runs the
 next milliseconds slowly (on a virtual CPU the host gives its core away meanwhile), so a frame
-then costs up to twice its back-to-back time (README, "Where a frame's time goes"). The cost
+then costs up to twice its back-to-back time (docs/results.md, the loop's latency). The cost
 is power: idle CPUs stay busy while the request is held. The request ends when the file is
 closed, also when the process dies, so nothing outlives the run. Making it needs write access
 to the device (root on most systems); without it the process says so once and runs as it is.

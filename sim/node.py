@@ -105,7 +105,7 @@ class SimNode:
             bus.keys.all_alive(), self._on_alive, history=True
         )
         self.cameras = [i for i in range(n_robots) if i > 0 or cfg.runtime.camera_robots == "all"]
-        for i in self.cameras:  # a first render takes the renderer's set-up (24 ms against 2.5): not in tick 0
+        for i in self.cameras:  # a first render pays the renderer's set-up: not in tick 0
             self.world.render_raw(i, noise=False)
 
     # -- bus callbacks (Zenoh threads) --

@@ -169,9 +169,9 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
 def make_tracker(pc: PerceptionConfig) -> cv2.Tracker:
     """CSRT tracker with the project's speed settings (48 px template, 5 scales, HOG and grey
     features without colour names, no segmentation mask, two ADMM iterations instead of four):
-    about 2.7 ms per frame on one core instead of 17-26 ms with OpenCV's defaults, for about the
-    same distance error on a rendered drive (the leader is a small rigid box, the scale changes
-    slowly). The measurements behind each setting are in the README (Model and decisions)."""
+    a fraction of the time of OpenCV's defaults for about the same distance error on a rendered
+    drive (the leader is a small rigid box, the scale changes slowly). The measurements behind
+    each setting are in docs/results.md."""
     params = cv2.TrackerCSRT_Params()
     params.template_size = float(pc.tracker_template_px)
     params.number_of_scales = int(pc.tracker_scales)
@@ -186,9 +186,9 @@ class ScaledTracker:
     the frame's own pixels.
 
     CSRT picks its HOG cell size from the initial box's area, ceil(area / 400 px^2) capped at 4,
-    so in a small frame the leader's box gets small cells and many more features: at 160x120 the
-    tracker took 13 ms a frame against 3.7 ms on the same drive at 320x240 (bench perception).
-    Enlarged to 320 px (linear interpolation, 0.1 ms) it tracks as it did at 320x240."""
+    so in a small frame the leader's box gets small cells and many more features, at several
+    times the cost of the same drive at 320x240 (docs/results.md). Enlarged to 320 px (linear
+    interpolation) it tracks as it does at 320x240."""
 
     def __init__(self, pc: PerceptionConfig, rgb: np.ndarray, box: Box) -> None:
         self.k = max(1, math.ceil(pc.tracker_width_px / rgb.shape[1]))
