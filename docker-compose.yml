@@ -1,8 +1,9 @@
 # Three-robot chain over a Zenoh router: `docker compose up` (or docker-compose / podman-compose up).
 # Every fovguard process is a Zenoh client of the router (FOVGUARD_MODE / FOVGUARD_CONNECT);
 # the bearing model is prepared once on the shared `models` volume by the `model` service, and
-# the Rerun parts land on the `runs` volume (under /runs/compose). The bus is plain TCP
-# (--insecure: no identities, one warning line per process) until a keys service provides them.
+# the Rerun parts land on the `runs` volume (under /runs/compose). Every link is mutual
+# TLS with access control: the one-shot `keys` service makes the run's identities and the router's
+# config (fovguard keys) on the `keys` volume once; docs/security.md.
 #
 # Variables (defaults after `:-`); an air-gapped site points the images at its own registry:
 #   FOVGUARD_IMAGE, FOVGUARD_ZENOH_IMAGE    the project's image and the router's
@@ -25,23 +26,42 @@ x-fovguard: &fovguard
   build: *build
   environment: &env
     FOVGUARD_MODE: client
-    FOVGUARD_CONNECT: tcp/router:7447
+    FOVGUARD_CONNECT: tls/router:7447
     FOVGUARD_RUN: compose
+    FOVGUARD_KEYS: /keys
   volumes:
     - models:/models
     - ${FOVGUARD_RUNS:-runs}:/runs
+    - keys:/keys:ro
   depends_on:
+    keys:
+      condition: service_completed_successfully
     router:
       condition: service_started
     model:
       condition: service_completed_successfully
 
 services:
+  keys:
+    image: ${FOVGUARD_IMAGE:-fovguard:latest}
+    build: *build
+    entrypoint: ["sh", "-c"]
+    command:
+      - >-
+        if test -s /keys/router.json5; then echo "keys: reusing /keys"; else
+        fovguard keys --robots 3 --run compose --out /keys; fi
+    volumes:
+      - keys:/keys
+    restart: "no"
+
   router:
     image: ${FOVGUARD_ZENOH_IMAGE:-eclipse/zenoh:1.10.0}
-    command: ["-c", "/etc/zenoh/router.json5"]
+    command: ["-c", "/keys/router.json5"]
     volumes:
-      - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+      - keys:/keys:ro
+    depends_on:
+      keys:
+        condition: service_completed_successfully
     ports:
       - "${FOVGUARD_ROUTER_PORT:-7447}:7447"
 
@@ -62,25 +82,26 @@ services:
   sim:
     <<: *fovguard
     command: ["sim", "--robots", "3", "--env", "oval", "--duration", "${FOVGUARD_DURATION:-70}",
-              "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure", "--rerun", "/runs/compose/sim.rrd"]
+              "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--rerun", "/runs/compose/sim.rrd"]
 
   robot0:
     <<: *fovguard
-    command: ["agent", "--id", "0", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure",
+    command: ["agent", "--id", "0", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
               "--rerun", "/runs/compose/robot_0.rrd"]
 
   robot1:
     <<: *fovguard
     command: ["agent", "--id", "1", "--leader", "0", "--controller", "cbf", "--estimator", "learned",
-              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure",
+              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
               "--rerun", "/runs/compose/robot_1.rrd"]
 
   robot2:
     <<: *fovguard
     command: ["agent", "--id", "2", "--leader", "1", "--controller", "cbf", "--estimator", "learned",
-              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}", "--insecure",
+              "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
               "--rerun", "/runs/compose/robot_2.rrd"]
 
 volumes:
+  keys: {}
   models: {}
   runs: {}

@@ -57,8 +57,8 @@ RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libglib2.0-0 libgomp1 \
  && rm -rf /var/lib/apt/lists/* /var/cache/apt/archives/*.deb \
  && useradd --create-home --uid 1000 --user-group fovguard \
- && mkdir -p /models /runs \
- && chown fovguard:fovguard /models /runs
+ && mkdir -p /models /runs /keys \
+ && chown fovguard:fovguard /models /runs /keys
 COPY --from=deps /opt/venv /opt/venv
 COPY --from=build /wheels /tmp/wheels
 RUN pip install --no-deps --no-index /tmp/wheels/*.whl \
@@ -70,8 +70,9 @@ RUN rerun analytics disable \
  && python3 -c "import agents, common, deploy, sim, torch, zenoh, pybullet, cv2, rerun" \
  && fovguard --help >/dev/null
 
-# The bearing model and the runs' outputs go to /models and /runs: mount volumes there (a new
-# named volume takes the directory's owner, the fovguard user); compose's `model` service fills /models.
+# The bearing model, the runs' outputs and the run's keys go to /models, /runs and /keys: mount volumes
+# there (a new named volume takes the directory's owner, the fovguard user); compose's `model` service
+# fills /models, its `keys` service /keys.
 LABEL org.opencontainers.image.title=fovguard
 ENTRYPOINT ["fovguard"]
 CMD ["--help"]

@@ -39,10 +39,16 @@ def _compose_config(**env: str) -> dict:
 def test_compose_file_validates_and_has_the_chain():
     cfg = _compose_config()
     s = cfg["services"]
-    assert {"router", "model", "sim", "robot0", "robot1", "robot2"} <= set(s)
+    assert {"keys", "router", "model", "sim", "robot0", "robot1", "robot2"} <= set(s)
     assert s["router"]["image"].startswith("eclipse/zenoh")
+    assert s["router"]["command"] == ["-c", "/keys/router.json5"]  # TLS and access control, made by `keys`
+    assert s["router"]["depends_on"]["keys"]["condition"] == "service_completed_successfully"
+    res = subprocess.run(["sh", "-n", "-c", s["keys"]["command"][0]], capture_output=True, text=True)
+    assert res.returncode == 0 and "fovguard keys --robots 3 --run compose --out /keys" in s["keys"]["command"][0]
     for name in ("sim", "robot0", "robot1", "robot2"):
-        assert s[name]["environment"]["FOVGUARD_CONNECT"] == "tcp/router:7447"
+        assert s[name]["environment"]["FOVGUARD_CONNECT"] == "tls/router:7447"
+        assert s[name]["environment"]["FOVGUARD_KEYS"] == "/keys" and "--insecure" not in s[name]["command"]
+        assert s[name]["depends_on"]["keys"]["condition"] == "service_completed_successfully"
         assert s[name]["depends_on"]["model"]["condition"] == "service_completed_successfully"
         assert any(v.startswith("models") or "/models" in str(v) for v in map(str, s[name]["volumes"]))
     assert (ROOT / s["sim"]["build"]["dockerfile"]).exists()
@@ -87,13 +93,16 @@ def test_dockerfile_hides_no_failure_and_runs_as_a_user():
 
 def test_each_service_command_starts_and_connects_through_a_router(tmp_path):
     cfg = _compose_config()
-    port = free_port()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    router = zenoh.open(conf)  # stands in for the eclipse/zenoh router container
+    port, run = free_port(), f"compose{os.getpid()}"
     model = ROOT / "models" / "oval.pt"
+    oracle = [] if model.exists() else ["--set", "security.truth_to_robots=true"]  # see the substitution below
+    keys = tmp_path / "keys"  # what the keys service makes, for this run's name
+    res = subprocess.run([sys.executable, "-m", "deploy.cli", "keys", "--robots", "3", "--run", run, "--out", str(keys),
+                          *(["--truth-to-robots"] if oracle else [])], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    conf = json.loads((keys / "router.json5").read_text())
+    conf["listen"]["endpoints"] = [f"tls/127.0.0.1:{port}"]
+    router = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))  # stands in for the eclipse/zenoh container
     procs = {}
     try:
         for name in ("robot0", "robot1", "robot2", "sim"):
@@ -108,12 +117,12 @@ def test_each_service_command_starts_and_connects_through_a_router(tmp_path):
                     del argv[i:i + 2]
                     argv[argv.index("learned")] = "oracle"
             if name == "sim":
-                argv += ["--duration", "2", "--set", "camera.width_px=160", "--set", "camera.height_px=120"]
+                argv += ["--duration", "2", "--set", "camera.width_px=160", "--set", "camera.height_px=120", *oracle]
             else:
-                argv += ["--set", "camera.width_px=160", "--set", "camera.height_px=120"]
+                argv += ["--set", "camera.width_px=160", "--set", "camera.height_px=120", *oracle]
             env = dict(os.environ, **{k: str(v) for k, v in svc["environment"].items()})
-            env["FOVGUARD_CONNECT"] = f"tcp/127.0.0.1:{port}"  # the router's host name, resolved locally
-            env["FOVGUARD_RUN"] = f"compose{os.getpid()}"
+            env["FOVGUARD_CONNECT"] = f"tls/127.0.0.1:{port}"  # the router's host name, resolved locally
+            env["FOVGUARD_RUN"], env["FOVGUARD_KEYS"] = run, str(keys)
             procs[name] = subprocess.Popen([sys.executable, "-m", "deploy.cli", *argv], env=env, cwd=ROOT,
                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         outs = {n: p.communicate(timeout=240) for n, p in procs.items()}
