@@ -6,7 +6,7 @@ estimator the oracle, so what is measured is the runtime, not perception. An obs
 on the simulator's host records, on the wall clock, the ground truth of every tick and every
 robot's commands and diagnostics; the campaign applies one fault (cut a robot's link, kill and
 restart a robot, kill the simulator) and reads from that record: the longest gap between two
-ticks and between two answers of every robot the fault did not touch, the time the touched
+ticks and between two answers of every robot the fault did not touch from the fault's start on, the time the touched
 robot took to answer fresh frames again after the fault ended, and the FOV violation steps of
 every pair during and after the fault. Needs root and iproute2 (`Hosts.available`).
 """
@@ -184,8 +184,9 @@ def analyse(rec: dict, fault: Fault, fault_wall: tuple[float, float], robots: in
     target = int(fault.target[1:]) if fault.kind in ("cut", "restart") else None
     others = [i for i in range(robots) if i != target]
     out: dict = {"fault": fault.name, **asdict(fault), "ticks": len(truth)}
-    out["sim_gap_ticks"] = _gap_ticks(walls, start + 1.0, end, dt)
-    out["others_gap_ticks"] = max((_gap_ticks([c[0] for c in rec["cmd"].get(str(i), [])], start + 1.0, end - 0.5, dt)
+    # From the fault's start ('none': the same moment) to the end; the run 'none' shows the machine's noise.
+    out["sim_gap_ticks"] = _gap_ticks(walls, f0, end, dt)
+    out["others_gap_ticks"] = max((_gap_ticks([c[0] for c in rec["cmd"].get(str(i), [])], f0, end - 0.5, dt)
                                    for i in others), default=math.nan)
     if target is not None:
         # Resumed: the first answer to a frame published after the fault ended.

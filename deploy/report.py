@@ -323,8 +323,9 @@ def faults_section(out: Path, quick: bool) -> list[str]:
     results = run_campaign(out / "faults", quick, progress=lambda line: print(f"report: {line}", flush=True))
     return md + ["![faults](faults/faults.png)", "", faults_table(results),
                  "Gaps are wall-clock gaps between consecutive ticks of the simulator and between consecutive "
-                 "answers of each robot the fault did not touch, seen from the simulator's host, from the second "
-                 "second on. A cut robot resumes when it answers a frame published after its link came back; a "
+                 "answers of each robot the fault did not touch, seen from the simulator's host, from the fault's "
+                 "start to the run's end; the run without a fault ('none') shows this machine's own noise. A cut "
+                 "robot resumes when it answers a frame published after its link came back; a "
                  "restarted one when it answers at all (this includes the process's start-up), and its follower "
                  "when it tracks again after that. A killed simulator is noticed by every robot after "
                  "runtime.peer_lost_s (5 s here): they exit 1 with one line. Per-run records in faults/runs/.", ""]
