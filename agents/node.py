@@ -243,6 +243,7 @@ class AgentNode:
     def stats(self) -> dict:
         c = dict(self.count)
         c["rejected_payloads"] = self.bus.rejected_total()
+        c["rejected_oversize"] = self.bus.oversize_total()
         c["handler_errors"] = self.bus.handler_errors
         with self._cv:
             rejected = self.rejected + (self.gate.rejected if self.gate is not None else Counter())

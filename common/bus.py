@@ -23,8 +23,9 @@ priorities keep commands and states ahead of frames on a shared link. The lease 
 second, and a node retries its hub every half second at most, so it is back on the bus within
 about a second of its link's return.
 
-A subscription names its message class: payloads that fail to decode or validate are dropped
-and counted in `Bus.rejected` (per key expression), never raised; an exception in a handler
+A subscription names its message class: payloads longer than the class's MAX_BYTES are dropped
+before they are copied (`Bus.oversize`), those that fail to decode or validate are dropped and
+counted in `Bus.rejected` (per key expression), never raised; an exception in a handler
 is caught, counted in `Bus.handler_errors` and reported once on stderr.
 """
 
@@ -58,6 +59,7 @@ STREAM_QOS: dict[str, tuple[zenoh.Priority, bool]] = {
     "diag": (zenoh.Priority.DATA, False),
 }
 DEFAULT_QOS = (zenoh.Priority.DATA_LOW, False)  # stats and anything else
+MAX_MESSAGE_BYTES = 64 * 2**20  # Zenoh reassembles no larger message (its default: 1 GiB)
 
 
 class Keys:
@@ -135,6 +137,8 @@ def session_config(cfg: BusConfig, role: Literal["hub", "node"],
         z.insert_json5("connect/retry", json.dumps(retry))
         z.insert_json5("transport/link/tx/lease", json.dumps(lease))
         z.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
+        # No message is reassembled past this; each subscription refuses what exceeds its class's MAX_BYTES.
+        z.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES))
         # A dropped sample waits at most 1 ms (a fragmented frame 5 ms) for room in a full queue; a
         # blocked publisher (lockstep) at most one lease, then the link is closed.
         z.insert_json5("transport/link/tx/queue/congestion_control/drop",
@@ -192,6 +196,7 @@ class Bus:
         self.name = name
         self.session = open_session(cfg, role, timeout_s, security)
         self.rejected: Counter[str] = Counter()
+        self.oversize: Counter[str] = Counter()  # payloads over their class's MAX_BYTES, per key expression
         self.handler_errors = 0
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -230,6 +235,10 @@ class Bus:
         """Call handler(msg) on Zenoh's thread for every valid `cls` payload on key (may be a wildcard)."""
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if len(sample.payload) > cls.MAX_BYTES:  # refused before it is copied or decoded
+                with self._lock:
+                    self.oversize[key] += 1
+                return
             try:
                 msg = cls.decode(sample.payload.to_bytes())
             except DecodeError:
@@ -283,8 +292,13 @@ class Bus:
         return missing
 
     def rejected_total(self) -> int:
+        """Payloads dropped for any reason: undecodable, invalid or oversize."""
         with self._lock:
-            return sum(self.rejected.values())
+            return sum(self.rejected.values()) + sum(self.oversize.values())
+
+    def oversize_total(self) -> int:
+        with self._lock:
+            return sum(self.oversize.values())
 
     def close(self) -> None:
         if self._closed:

@@ -117,6 +117,7 @@ class Message:
     KIND: ClassVar[str]
     SCHEMA: ClassVar[dict[str, Callable[[Any], Any]]]  # the msgpack header's fields and their validators
     BLOBS: ClassVar[tuple[str, ...]] = ()  # large byte fields carried after the msgpack header
+    MAX_BYTES: ClassVar[int] = 65536  # the largest valid payload: a longer one is refused before decoding
     _WIRE_KEYS: ClassVar[frozenset[str]] = frozenset()  # the header's keys: SCHEMA's, _v, _k (and _b)
 
     def validate(self) -> None:
@@ -313,6 +314,7 @@ class Camera(Message):
 
 _CAMERA_HEAD, _CAMERA_CONSTS = _camera_header_layout(Camera.KIND)
 _CAMERA_END = _CAMERA_HEAD.size  # where a Camera payload's images start
+Camera.MAX_BYTES = 2 * _CAMERA_END + 5 * MAX_PIXELS  # the largest frame, with room for another encoder's header
 
 
 def _camera_head(robot: int, seq: int, stamp: float, width: int, height: int) -> bytes:

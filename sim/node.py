@@ -259,6 +259,7 @@ class SimNode:
             "realtime_factor": result.realtime_factor, "e2e_p50_ms": e2e["p50"] or math.nan,
             "e2e_p99_ms": e2e["p99"] or math.nan, "e2e_n": e2e["n"], "lockstep_timeouts": result.lockstep_timeouts,
             "cmd_timeout_robot_ticks": result.stopped_by_timeout, "rejected_payloads": self.bus.rejected_total(),
+            "rejected_oversize": self.bus.oversize_total(),
             "foreign_cmds": self._foreign, "planned_ticks": result.planned_ticks,
             "max_tick_late_ms": result.max_tick_late_ms, "asked": self.asked, "answered": self.answered,
             **{f"rejected_{k}": v for k, v in self.rejected.items()},

@@ -95,3 +95,36 @@ def test_launch_with_a_robot_that_cannot_start_fails_fast_naming_its_log(tmp_pat
     assert any("missing.pt" in ln
                and ("robot/1" in ln and "robot_1.log" in ln or "robot/2" in ln and "robot_2.log" in ln)
                for ln in lines), r.stderr
+
+
+def test_replayed_states_and_oversize_payloads_are_refused_and_counted(tmp_path):
+    """Message-level checks that TLS cannot give: a State replayed from earlier in the run (same
+    incarnation, an old seq) and payloads past their message's MAX_BYTES (a 50 MB camera frame, a
+    1 MB command), refused before decoding. With security nobody without a role's key gets this far
+    (tests/test_security_attacks.py)."""
+    run, port = f"replay{os.getpid()}", free_port()
+    proc = _launch(tmp_path, run, port, 8.0)
+    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "replayer", timeout_s=30, lossless=True)
+    try:
+        states: list[State] = []
+        clocks: list[Clock] = []
+        bus.subscribe(bus.keys.state(0), State, states.append)
+        bus.subscribe(bus.keys.clock(), Clock, lambda m: clocks.append(m) if m.state == "running" else None)
+        assert wait_until(lambda: clocks and clocks[-1].stamp > 3.0, 120), "the chain never started"
+        old = states[len(states) // 2]
+        for _ in range(10):
+            bus.publish(bus.keys.state(0), old)  # a valid state of the leader's incarnation, seen before
+            time.sleep(0.05)
+        bus.put_raw(bus.keys.camera(1), bytes(50 * 2**20))
+        bus.put_raw(bus.keys.cmd_vel(1), bytes(2**20))
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-2000:]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    c = m["counters"]
+    assert c["robot/1"]["rejected_not_newer_state"] >= 5
+    assert c["robot/1"]["rejected_oversize"] == 1 and c["sim"]["rejected_oversize"] == 1
+    assert m["completed"] and [p["fov_violation_steps"] for p in m["pairs"]] == [0, 0]
