@@ -369,12 +369,14 @@ def faults_table(results: list[dict]) -> str:
 
 def plot_faults(results: list[dict], path: Path) -> None:
     """Two panels: the longest gaps of what the fault did not touch (against 2 ticks) and the time
-    the faulted robot and its follower took to resume (against 1 s)."""
+    the faulted robot and its follower took to resume (against 1 s); a killed simulator has neither
+    (the table says how its robots ended)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    results = [r for r in results if r["kind"] != "kill_sim"]
     names = [r["fault"] for r in results]
     y = np.arange(len(names))
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 0.45 * len(names) + 1.8), sharey=True)
@@ -391,7 +393,7 @@ def plot_faults(results: list[dict], path: Path) -> None:
            label="its follower tracks (restarts)", color="tab:purple")
     b.axvline(1.0, color="tab:red", ls="--", label="goal: 1 s")
     b.set(xlabel="time to resume after the fault ended [s]", title="the faulted robot")
-    b.legend(loc="lower right", fontsize=8)
+    b.legend(loc="upper right", fontsize=8)
     a.invert_yaxis()
     fig.suptitle("Fault campaign: 3 robots in network namespaces, real time, oracle estimator")
     fig.tight_layout()
