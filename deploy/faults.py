@@ -322,16 +322,13 @@ def _last_line(log: Path) -> str:
 
 # -- the campaign ------------------------------------------------------------------------------
 def campaign_faults(quick: bool) -> list[tuple[Fault, float]]:
-    """(fault, runtime.peer_lost_s) of the campaign; quick: the shorter half."""
-    cuts = (1.0, 3.0) if quick else (1.0, 3.0, 8.0, 15.0)
-    out = [(Fault("none"), 30.0), *((Fault("cut", "r2", 4.0, c), 30.0) for c in cuts)]
-    if not quick:
-        out.append((Fault("cut", "r1", 4.0, 3.0), 30.0))
-    out += [(Fault("restart", "r1", 4.0, 2.0), 30.0)]
-    if not quick:
-        out.append((Fault("restart", "r0", 4.0, 2.0), 30.0))
-    out.append((Fault("kill_sim", "sim", 4.0, 0.0), 5.0))
-    return out
+    """(fault, runtime.peer_lost_s) of the campaign; quick: one of each kind (a 1 s cut), about a minute."""
+    if quick:
+        return [(Fault("cut", "r2", 3.0, 1.0), 30.0), (Fault("restart", "r1", 3.0, 1.0), 30.0),
+                (Fault("kill_sim", "sim", 3.0, 0.0), 3.0)]
+    return [(Fault("none"), 30.0), *((Fault("cut", "r2", 4.0, c), 30.0) for c in (1.0, 3.0, 8.0, 15.0)),
+            (Fault("cut", "r1", 4.0, 3.0), 30.0), (Fault("restart", "r1", 4.0, 2.0), 30.0),
+            (Fault("restart", "r0", 4.0, 2.0), 30.0), (Fault("kill_sim", "sim", 4.0, 0.0), 5.0)]
 
 
 def run_campaign(out: Path, quick: bool, progress=print) -> list[dict]:
@@ -339,7 +336,7 @@ def run_campaign(out: Path, quick: bool, progress=print) -> list[dict]:
     results = []
     for k, (fault, lost_s) in enumerate(campaign_faults(quick)):
         progress(f"fault {k + 1}/{len(campaign_faults(quick))}: {fault.name}")
-        results.append(run_fault(fault, out / "runs" / f"{k:02d}", peer_lost_s=lost_s))
+        results.append(run_fault(fault, out / "runs" / f"{k:02d}", tail_s=4.0 if quick else 8.0, peer_lost_s=lost_s))
     (out / "faults.json").write_text(json.dumps(results, indent=2) + "\n")
     (out / "faults.md").write_text(faults_table(results))
     plot_faults(results, out / "faults.png")

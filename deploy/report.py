@@ -328,7 +328,8 @@ def faults_section(out: Path, quick: bool) -> list[str]:
                  "robot resumes when it answers a frame published after its link came back; a "
                  "restarted one when it answers at all (this includes the process's start-up), and its follower "
                  "when it tracks again after that. A killed simulator is noticed by every robot after "
-                 "runtime.peer_lost_s (5 s here): they exit 1 with one line. Per-run records in faults/runs/.", ""]
+                 "runtime.peer_lost_s (5 s here, 3 s with --quick): they exit 1 with one line. Per-run records in "
+                 "faults/runs/.", ""]
 
 
 def _cores() -> int:

@@ -11,7 +11,7 @@ HELP = ("cut, restart and kill the processes of a 3-robot chain in network names
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--quick", action="store_true", help="the shorter half of the campaign (cuts of 1 and 3 s)")
+    p.add_argument("--quick", action="store_true", help="one fault of each kind, shorter (about a minute)")
 
 
 def run(args: argparse.Namespace) -> int:
