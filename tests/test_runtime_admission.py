@@ -2,8 +2,6 @@
 restarted leader's new incarnation, a 'done' only from the simulator's last tick; and a launch
 whose robot cannot start fails fast with the robot's reason."""
 
-import json
-import os
 import subprocess
 import sys
 import time
@@ -12,11 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from agents.admission import LeaderGate, SimClock
-from common.bus import Bus
-from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, State
-from conftest import free_port, wait_until
-from test_runtime_faults import SHORT, _launch
+from conftest import wait_until
+from test_runtime_faults import SHORT, injected_chain
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,10 +42,7 @@ def test_leader_gate_takes_a_restarted_leader_at_once_and_drops_the_old_ones_lef
 
 
 def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_path):
-    run, port = f"admit{os.getpid()}", free_port()
-    proc = _launch(tmp_path, run, port, 8.0)
-    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "forger", timeout_s=30)
-    try:
+    with injected_chain(tmp_path, "forger", 8.0) as (bus, m):
         clocks: list[Clock] = []
         bus.subscribe(bus.keys.clock(), Clock, lambda m: clocks.append(m) if m.state == "running" else None)
         assert wait_until(lambda: clocks and clocks[-1].stamp > 2.0, 120), "the chain never started"
@@ -64,13 +57,6 @@ def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_pat
             # names the last tick
             bus.publish(k.clock(), Clock(last.seq, last.stamp, "done", "lockstep", last.inc, last.stamp))
             time.sleep(0.1)
-        out, _ = proc.communicate(timeout=300)
-    finally:
-        bus.close()
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, out[-2000:]
-    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     c = m["counters"]
     assert m["completed"] and m["gaps"]["unanswered"] == 0, m["gaps"]
     # Each was sent 10 times; a stream drops rather than queues when a CPU is slow to send (common/bus.py).
@@ -102,10 +88,7 @@ def test_replayed_states_and_oversize_payloads_are_refused_and_counted(tmp_path)
     incarnation, an old seq) and payloads past their message's MAX_BYTES (a 50 MB camera frame, a
     1 MB command), refused before decoding. With security nobody without a role's key gets this far
     (tests/test_security_attacks.py)."""
-    run, port = f"replay{os.getpid()}", free_port()
-    proc = _launch(tmp_path, run, port, 8.0)
-    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "replayer", timeout_s=30, lossless=True)
-    try:
+    with injected_chain(tmp_path, "replayer", 8.0, lossless=True) as (bus, m):  # blocks: a 50 MB put is not dropped
         states: list[State] = []
         clocks: list[Clock] = []
         bus.subscribe(bus.keys.state(0), State, states.append)
@@ -117,13 +100,6 @@ def test_replayed_states_and_oversize_payloads_are_refused_and_counted(tmp_path)
             time.sleep(0.05)
         bus.put_raw(bus.keys.camera(1), bytes(50 * 2**20))
         bus.put_raw(bus.keys.cmd_vel(1), bytes(2**20))
-        out, _ = proc.communicate(timeout=300)
-    finally:
-        bus.close()
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, out[-2000:]
-    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     c = m["counters"]
     assert c["robot/1"]["rejected_not_newer_state"] >= 5
     assert c["robot/1"]["rejected_oversize"] == 1 and c["sim"]["rejected_oversize"] == 1

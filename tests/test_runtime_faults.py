@@ -6,6 +6,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +44,25 @@ def _launch(tmp_path: Path, run: str, port: int, duration: float, rrd: bool = Fa
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+@contextmanager
+def injected_chain(tmp_path: Path, name: str, duration: float, lossless: bool = False) -> Iterator[tuple[Bus, dict]]:
+    """A 3-robot lockstep chain (`_launch`) and a keyless Bus `name` on it; yields (bus, metrics),
+    the metrics dict filled with the run's metrics.json once the launch has exited 0."""
+    run, port = f"{name}{os.getpid()}", free_port()
+    proc = _launch(tmp_path, run, port, duration)
+    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", name, timeout_s=30, lossless=lossless)
+    metrics: dict = {}
+    try:
+        yield bus, metrics
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-2000:]
+    metrics.update(json.loads((tmp_path / "out" / "metrics.json").read_text()))
+
+
 def _watch_clock(bus: Bus) -> list:
     ticks = []
     bus.subscribe(bus.keys.clock(), Clock, lambda m: ticks.append(m) if m.state == "running" else None)
@@ -55,10 +76,7 @@ def _bad_payloads(cls, example: bytes, rng: np.random.Generator) -> list[bytes]:
 
 
 def test_garbage_on_every_subscribed_key_is_dropped_and_counted_while_the_chain_runs(tmp_path):
-    run, port = f"garbage{os.getpid()}", free_port()
-    proc = _launch(tmp_path, run, port, 8.0)
-    bus = Bus(BusConfig(run=run, connect=(f"tcp/127.0.0.1:{port}",)), "node", "injector", timeout_s=30)
-    try:
+    with injected_chain(tmp_path, "garbage", 8.0) as (bus, m):
         ticks = _watch_clock(bus)
         assert wait_until(lambda: len(ticks) > 5, 90), "the chain never started"
         k, rng = bus.keys, np.random.default_rng(0)
@@ -78,13 +96,6 @@ def test_garbage_on_every_subscribed_key_is_dropped_and_counted_while_the_chain_
                     bus.put_raw(key, payload)
                     sent += 1
             time.sleep(0.1)
-        out, _ = proc.communicate(timeout=300)
-    finally:
-        bus.close()
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, out[-2000:]
-    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["completed"] and all(c == 0 for c in m["exit_codes"].values())
     # Every injected payload reached at least one subscriber and was rejected there (none was delivered).
     assert m["links"]["rejected_payloads"] >= sent
