@@ -1,4 +1,4 @@
-"""Helpers shared by the tests: `from conftest import free_port, wait_until`."""
+"""Helpers shared by the tests: `from conftest import SHORT, free_port, wait_until`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,22 @@ from typing import Callable
 
 from deploy.processes import free_port
 
-__all__ = ["free_port", "wait_until"]
+__all__ = ["SHORT", "free_port", "wait_until"]
+
+# An 8 s mission (3 s behind, 5 s at 0.6 rad) at the 160x120 camera: the runtime tests' chains.
+SHORT = """
+[camera]
+width_px = 160
+height_px = 120
+[[scenario.stages]]
+duration_s = 3.0
+L_d_m = 1.5
+alpha_d_rad = 0.0
+[[scenario.stages]]
+duration_s = 5.0
+L_d_m = 1.5
+alpha_d_rad = 0.6
+"""
 
 
 def wait_until(pred: Callable[[], object], timeout: float = 5.0, every: float = 0.02) -> bool:

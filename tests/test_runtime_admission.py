@@ -11,8 +11,8 @@ import numpy as np
 
 from agents.admission import LeaderGate, SimClock
 from common.messages import Camera, Clock, CmdVel, State
-from conftest import wait_until
-from test_runtime_faults import SHORT, injected_chain
+from conftest import SHORT, wait_until
+from test_runtime_faults import injected_chain
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,22 +16,8 @@ from common.bus import Bus
 from common.config import BusConfig
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
 from common.recording import verify
-from conftest import free_port, wait_until
+from conftest import SHORT, free_port, wait_until
 from deploy.cpu_latency import DEVICE
-
-SHORT = """
-[camera]
-width_px = 160
-height_px = 120
-[[scenario.stages]]
-duration_s = 3.0
-L_d_m = 1.5
-alpha_d_rad = 0.0
-[[scenario.stages]]
-duration_s = 5.0
-L_d_m = 1.5
-alpha_d_rad = 0.6
-"""
 
 
 def _launch(tmp_path: Path, run: str, port: int, duration: float, rrd: bool = False) -> subprocess.Popen:

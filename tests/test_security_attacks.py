@@ -37,25 +37,12 @@ from common.bus import Bus, Keys, session_config  # noqa: E402
 from common.config import BusConfig  # noqa: E402
 from common.messages import Camera, Clock, CmdVel, Odom, State, Truth, new_incarnation  # noqa: E402
 from common.security import SessionSecurity, Topology, load_identity, session_security  # noqa: E402
-from conftest import free_port, wait_until  # noqa: E402
+from conftest import SHORT, free_port, wait_until  # noqa: E402
 from deploy.keys import make_keys  # noqa: E402
 from test_runtime_netns import SIM_IP, hosts  # noqa: E402, F401  (the network-namespace hosts fixture)
 
 ATTACK_W = 3.21  # the attacker's omega for robot 1 [rad/s]: no controller of the chain commands exactly this
 DT = 1.0 / 30.0
-SHORT = """
-[camera]
-width_px = 160
-height_px = 120
-[[scenario.stages]]
-duration_s = 3.0
-L_d_m = 1.5
-alpha_d_rad = 0.0
-[[scenario.stages]]
-duration_s = 5.0
-L_d_m = 1.5
-alpha_d_rad = 0.6
-"""
 
 
 # -- the attacker and the observer (also run as processes in the namespace test) -------------------
