@@ -306,18 +306,28 @@ class SecurityConfig(_Model):
 
 
 class FovguardConfig(_Model):
-    camera: CameraConfig = CameraConfig()
-    controller: ControllerConfig = ControllerConfig()
-    cbf: CBFConfig = CBFConfig()
-    actuator: ActuatorConfig = ActuatorConfig()
-    scenario: ScenarioConfig = ScenarioConfig()
-    link: LinkConfig = LinkConfig()
-    estimator: EstimatorConfig = EstimatorConfig()
-    perception: PerceptionConfig = PerceptionConfig()
-    sim: SimConfig = SimConfig()
-    bus: BusConfig = BusConfig()
-    runtime: RuntimeConfig = RuntimeConfig()
-    security: SecurityConfig = SecurityConfig()
+    """The whole configuration, one section a subsystem; a section a file leaves out keeps its defaults."""
+
+    camera: CameraConfig
+    controller: ControllerConfig
+    cbf: CBFConfig
+    actuator: ActuatorConfig
+    scenario: ScenarioConfig
+    link: LinkConfig
+    estimator: EstimatorConfig
+    perception: PerceptionConfig
+    sim: SimConfig
+    bus: BusConfig
+    runtime: RuntimeConfig
+    security: SecurityConfig
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_sections(cls, data: object) -> object:
+        """Every section not given is its model's defaults (one rule for all sections, not one default each)."""
+        if isinstance(data, dict):
+            return {name: {} for name in cls.model_fields} | data
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> "FovguardConfig":
