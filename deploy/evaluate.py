@@ -9,6 +9,8 @@ not_in_view_precision / not_in_view_recall   of the not-in-view class
 mae_floor_deg what a perfect classifier would score (|true class centre - phi|): the
               quantisation floor of a 21-interval classifier
 accuracy_by_distance  exact-class accuracy of the in-view images by distance band, "lo-hi" [m]
+mae_by_distance_deg   mae_deg by the same bands (in view and predicted in view; a band with
+              no such image is left out)
 """
 
 from __future__ import annotations
@@ -29,25 +31,42 @@ from common.labels import BearingClasses
 DISTANCE_EDGES_M = (1.0, 2.0, 4.0, 6.0)  # inner edges of the bands; D_min and D_max close them
 
 
-def accuracy_by_distance(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, L: np.ndarray) -> dict:
-    """{"lo-hi": exact-class accuracy} over in-view images with L [m] in [lo, hi) (the last band
-    closed); a band without images is left out."""
-    labels, pred, L = np.asarray(labels, np.int64), np.asarray(pred, np.int64), np.asarray(L, np.float64)
+def distance_bands(classes: BearingClasses, L: np.ndarray) -> dict[str, np.ndarray]:
+    """{"lo-hi": mask of L [m] in [lo, hi)} for the bands D_min, DISTANCE_EDGES_M..., D_max (the
+    last band closed)."""
+    L = np.asarray(L, np.float64)
     edges = [classes.depth_min_m, *(e for e in DISTANCE_EDGES_M if classes.depth_min_m < e < classes.depth_max_m),
              classes.depth_max_m]
+    last = len(edges) - 2
+    return {f"{lo:g}-{hi:g}": (L >= lo) & ((L <= hi) if i == last else (L < hi))
+            for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:]))}
+
+
+def accuracy_by_distance(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, L: np.ndarray) -> dict:
+    """{"lo-hi": exact-class accuracy} over in-view images with L [m] in the band (distance_bands);
+    a band without images is left out."""
+    labels, pred = np.asarray(labels, np.int64), np.asarray(pred, np.int64)
     inside = labels != classes.not_in_view
-    out = {}
-    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
-        band = inside & (L >= lo) & ((L <= hi) if i == len(edges) - 2 else (L < hi))
-        if band.any():
-            out[f"{lo:g}-{hi:g}"] = float(np.mean(labels[band] == pred[band]))
-    return out
+    return {band: float(np.mean(labels[m] == pred[m]))
+            for band, mask in distance_bands(classes, L).items() if (m := inside & mask).any()}
+
+
+def mae_by_distance(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: np.ndarray,
+                    L: np.ndarray) -> dict:
+    """{"lo-hi": bearing MAE [deg]} over images in view and predicted in view with L [m] in the
+    band (distance_bands); a band without such images is left out."""
+    labels, pred = np.asarray(labels, np.int64), np.asarray(pred, np.int64)
+    both = (labels != classes.not_in_view) & (pred != classes.not_in_view)
+    err = np.full(len(labels), np.nan)
+    err[both] = np.abs(class_phi(classes, pred[both]) - np.asarray(phi)[both])
+    return {band: float(np.degrees(err[m].mean()))
+            for band, mask in distance_bands(classes, L).items() if (m := both & mask).any()}
 
 
 def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: np.ndarray,
            L: np.ndarray | None = None) -> dict:
     """Metrics of predicted vs true labels; phi is the true bearing [rad] of each image and L
-    its distance [m] (for accuracy_by_distance, left out without it)."""
+    its distance [m] (for the by-distance scores, left out without it)."""
     nv = classes.not_in_view
     labels, pred = np.asarray(labels, np.int64), np.asarray(pred, np.int64)
     true_in, pred_in = labels != nv, pred != nv
@@ -70,7 +89,8 @@ def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: n
         "not_in_view_recall": ratio(tp, int((~true_in).sum())),
         "not_in_view_n": int((~true_in).sum()),
         "mae_floor_deg": float(np.degrees(floor.mean())) if len(floor) else math.nan,
-        **({"accuracy_by_distance": accuracy_by_distance(classes, labels, pred, L)} if L is not None else {}),
+        **({"accuracy_by_distance": accuracy_by_distance(classes, labels, pred, L),
+            "mae_by_distance_deg": mae_by_distance(classes, labels, pred, phi, L)} if L is not None else {}),
     }
 
 

@@ -171,6 +171,9 @@ def test_accuracy_by_distance_by_hand():
     L = np.array([0.6, 0.9, 1.0, 3.0, 8.0, 1.5])
     s = scores(CLASSES, labels, pred, np.full(6, CLASSES.centre(3)), L)
     assert s["accuracy_by_distance"] == {"0.6-1": 0.5, "1-2": 1.0, "2-4": 0.0, "6-8": 1.0}  # 4-6 m: no image
+    # MAE over in view and predicted in view: 0.6-1 m averages 0 and one class width; 2-4 m has no such image
+    w = math.degrees(CLASSES.width_rad)
+    assert s["mae_by_distance_deg"] == pytest.approx({"0.6-1": w / 2, "1-2": 0.0, "6-8": 0.0})
 
 
 def test_cli_train_and_eval(tmp_path, trained, capsys):
@@ -182,6 +185,10 @@ def test_cli_train_and_eval(tmp_path, trained, capsys):
     out = json.loads(capsys.readouterr().out)
     assert {"accuracy", "within_one", "mae_deg", "not_in_view_precision", "not_in_view_recall", "n"} <= out.keys()
     assert out["n"] == 400 and list(out["accuracy_by_distance"]) == ["2-4"]  # the synthetic leaders stand at 2 m
+    assert list(out["mae_by_distance_deg"]) == ["2-4"] and out["mae_by_distance_deg"]["2-4"] >= 0.0
+    assert main(["eval", "--model", str(root / "m.pt"), "--data", str(root / "test")]) == 0
+    text = capsys.readouterr().out
+    assert "2-4 m" in text and "deg" in text.split("bearing MAE", 2)[2]  # the by-distance MAE row
     assert main(["eval", "--model", str(tmp_path / "none.pt"), "--data", str(root / "test")]) == 2
     assert "not found" in capsys.readouterr().err
 

@@ -38,8 +38,11 @@ def _print(title: str, r: dict) -> None:
           f" (perfect classifier: {r['mae_floor_deg']:.3f} deg)")
     print(f"  not-in-view precision {100 * r['not_in_view_precision']:.2f} %, "
           f"recall {100 * r['not_in_view_recall']:.2f} % ({r['not_in_view_n']} images)")
-    bands = ", ".join(f"{band} m {100 * acc:.1f} %" for band, acc in r["accuracy_by_distance"].items())
-    print(f"  in view, by distance  {bands}")
+    mae = r.get("mae_by_distance_deg", {})
+    print("  by distance           " + "  ".join(f"{band:>7} m" for band in r["accuracy_by_distance"]))
+    print("    accuracy            " + "  ".join(f"{100 * acc:7.1f} %" for acc in r["accuracy_by_distance"].values()))
+    print("    bearing MAE         " + "  ".join(f"{mae[band]:5.2f} deg" if band in mae else " " * 9
+                                                for band in r["accuracy_by_distance"]))
 
 
 def run(args: argparse.Namespace) -> int:
