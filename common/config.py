@@ -87,7 +87,9 @@ class CBFConfig(_Model):
     bound is psi_max - margin_rad - atan(leader_half_width_m / L). A leader cut by the image
     border is seen inward of its centre, by up to a class or two of the MLP, so a filter that
     only keeps the estimated centre inside lets the true one out. All three are project
-    decisions; the paper's set is recovered with them at 0.
+    decisions; the paper's set is recovered with them at 0. With margin = "conformal" the two
+    fixed margins give way to functions of the estimated state read from a calibration file
+    (conformal quantiles of the estimator's error, agents/control/margin.py); the half-width stays.
     """
 
     gamma: tuple[float, float, float, float] = (0.45, 0.45, 0.45, 0.45)
@@ -96,8 +98,13 @@ class CBFConfig(_Model):
     slack_weight: float = Field(
         1.0e3, ge=10.0, le=1.0e4, description="penalty on barrier slack relative to P when infeasible"
     )
-    margin_rad: float = Field(0.05, ge=0.0, lt=0.5)
-    margin_m: float = Field(0.05, ge=0.0, lt=1.0)
+    margin: Literal["fixed", "conformal"] = Field(
+        "fixed", description="fixed: margin_rad and margin_m; conformal: the state-dependent margins of "
+        "`calibration` (agents/control/margin.py)")
+    calibration: str | None = Field(
+        None, min_length=1, description="calibration file from `fovguard calibrate` (for margin = conformal)")
+    margin_rad: float = Field(0.05, ge=0.0, lt=0.5, description="fixed margin on the bearing bound [rad]")
+    margin_m: float = Field(0.05, ge=0.0, lt=1.0, description="fixed margin on the depth range [m]")
     leader_half_width_m: float = Field(0.1175, ge=0.0, le=1.0, description="half the leader's width [m]")
     eps: float = Field(1.0e-7, gt=0.0, le=1.0e-2, description="OSQP absolute and relative tolerance")
     max_iter: int = Field(4000, ge=10, le=100000)
@@ -107,6 +114,9 @@ class CBFConfig(_Model):
         for j, g in enumerate(self.gamma):
             if not (0.0 < g <= 100.0):
                 raise ValueError(f"gamma[{j}] = {g} must be in (0, 100]")
+        if (self.margin == "conformal") != (self.calibration is not None):
+            raise ValueError("margin 'conformal' needs a calibration file (--calibration PATH) and a calibration "
+                             "needs margin 'conformal'")
         return self
 
 
@@ -339,7 +349,8 @@ class FovguardConfig(_Model):
         return self
 
 
-def _one_line(err: ValidationError) -> str:
+def validation_line(err: ValidationError) -> str:
+    """A pydantic error as one line: the first error's location, message and input, and how many more."""
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first["loc"]) or "config"
     extra = f" (got {first['input']!r})" if "input" in first and not isinstance(first["input"], dict) else ""
@@ -352,7 +363,7 @@ def config_from_dict(data: dict) -> FovguardConfig:
     try:
         return FovguardConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"invalid config: {_one_line(err)}") from None
+        raise ConfigError(f"invalid config: {validation_line(err)}") from None
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> FovguardConfig:

@@ -1,13 +1,17 @@
-"""Helpers shared by the tests: `from conftest import SHORT, free_port, wait_until`."""
+"""Helpers shared by the tests: `from conftest import SHORT, calibration_doc, free_port, wait_until`."""
 
 from __future__ import annotations
 
 import time
 from typing import Callable
 
+import numpy as np
+
+from common.calibration import FORMAT, default_edges, settings_from_config
+from common.config import FovguardConfig
 from deploy.processes import free_port
 
-__all__ = ["SHORT", "free_port", "wait_until"]
+__all__ = ["SHORT", "calibration_doc", "free_port", "wait_until"]
 
 # An 8 s mission (3 s behind, 5 s at 0.6 rad) at the 160x120 camera: the runtime tests' chains.
 SHORT = """
@@ -31,3 +35,22 @@ def wait_until(pred: Callable[[], object], timeout: float = 5.0, every: float = 
     while time.monotonic() < end and not pred():
         time.sleep(every)
     return bool(pred())
+
+
+def calibration_doc(seed: int = 0, sha256: str = "ab" * 32, cfg: FovguardConfig | None = None) -> dict:
+    """A valid calibration file's contents (common/calibration.py) for cfg's default bins, with random
+    quantiles in no order (q_phi 0.01-0.12 rad, q_L 0.02-0.5 m) and every bin its own group."""
+    cfg = cfg or FovguardConfig()
+    rng = np.random.default_rng(seed)
+    r_edges, p_edges = default_edges(cfg)
+    rows, cols = len(r_edges) - 1, len(p_edges) - 1
+    grid = lambda f: [[f(i, j) for j in range(cols)] for i in range(rows)]  # noqa: E731
+    return {
+        "format": FORMAT, "model": "m.pt", "model_sha256": sha256, "alpha": 0.05, "min_scores": 50,
+        "settings": settings_from_config(cfg), "range_edges_m": list(r_edges), "abs_phi_edges_rad": list(p_edges),
+        "n": grid(lambda i, j: 300), "group": grid(lambda i, j: i * cols + j),
+        "q_phi_rad": grid(lambda i, j: float(rng.uniform(0.01, 0.12))),
+        "q_L_m": grid(lambda i, j: float(rng.uniform(0.02, 0.5))),
+        "mlp_n": grid(lambda i, j: 280), "mlp_q_phi_rad": grid(lambda i, j: float(rng.uniform(0.02, 0.2))),
+        "merges": [], "data": [{"env": "oval", "seeds": [1000, 1001], "frames_per_drive": 900, "scores": 2400}],
+    }
