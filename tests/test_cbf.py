@@ -19,8 +19,11 @@ from agents.control.cbf import (
     qp_rows,
 )
 from agents.control.formation import FormationController, f_matrix, g_matrix
-from common.config import FovguardConfig
+from agents.control.margin import ConformalMargin
+from common.calibration import Calibration
+from common.config import FovguardConfig, load_config
 from common.geometry import PairState, Pose, follower_pose_for, pair_state
+from conftest import calibration_doc
 
 CFG = FovguardConfig()
 SAFE = SafeSet.from_config(CFG.camera, CFG.cbf)
@@ -196,6 +199,68 @@ def test_barrier_rows_give_the_rate_of_change_of_h_along_the_unicycles(r):
         behind = pair_state(_moved(leader, u_l, -dt), _moved(follower, u, -dt), d)
         h_dot = (np.array(safe.barriers(ahead.L, ahead.phi)) - np.array(safe.barriers(behind.L, behind.phi))) / (2 * dt)
         np.testing.assert_allclose(G @ u - b - gamma * np.asarray(h), h_dot, atol=1e-6)
+
+
+# ---- Conformal margins: state-dependent, their gradients in the rows ------------------------------------------
+
+CONFORMAL = load_config(None, {"cbf.margin": "conformal", "cbf.calibration": "c.json"})
+MARGIN = ConformalMargin(Calibration.model_validate(calibration_doc(seed=5)))
+CONFORMAL_SAFE = SafeSet.from_config(CONFORMAL.camera, CONFORMAL.cbf, MARGIN)
+
+
+def test_barrier_rows_with_conformal_margins_give_the_rate_of_change_of_h_along_the_unicycles():
+    """G u - b - gamma h is dh/dt with h = ... - m(L, phi): the margins' gradients are in the rows. States over the
+    whole depth range and bearing FOV, so every blend segment of the margin is crossed."""
+    gamma, d, dt = np.asarray(CFG.cbf.gamma), CFG.controller.d_m, 1e-6
+    rng = np.random.default_rng(8)
+    steep = np.zeros(2, int)
+    for _ in range(400):
+        state = PairState(rng.uniform(0.62, 7.9), rng.uniform(-1.2, 1.2), rng.uniform(-0.52, 0.52))
+        leader = Pose(rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-math.pi, math.pi))
+        follower = follower_pose_for(leader, state, d)
+        u_l, u = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.5, 0.5, 2)
+        G, b, h = _rows(Measurement(*state), u_l, CONFORMAL_SAFE)
+        ahead = pair_state(_moved(leader, u_l, dt), _moved(follower, u, dt), d)
+        behind = pair_state(_moved(leader, u_l, -dt), _moved(follower, u, -dt), d)
+        h_dot = (np.array(CONFORMAL_SAFE.barriers(ahead.L, ahead.phi))
+                 - np.array(CONFORMAL_SAFE.barriers(behind.L, behind.phi))) / (2 * dt)
+        np.testing.assert_allclose(G @ u - b - gamma * np.asarray(h), h_dot, atol=1e-6)
+        m = MARGIN.at(state.L, state.phi)
+        steep += (abs(m.dmL_dL) > 0.05, abs(m.dmphi_dphi) > 0.05)
+    assert np.all(steep > 30), steep  # the sample holds many states where each gradient matters
+
+
+def test_conformal_barriers_shrink_the_camera_set_by_the_margins_at_the_state():
+    L, phi = 1.7, -0.3
+    m = MARGIN.at(L, phi)
+    psi = CFG.camera.psi_max_rad - math.atan2(CFG.cbf.leader_half_width_m, L) - m.m_phi
+    assert CONFORMAL_SAFE.barriers(L, phi) == pytest.approx(
+        (L - CFG.camera.depth_min_m - m.m_L, CFG.camera.depth_max_m - m.m_L - L, phi + psi, psi - phi))
+
+
+def test_conformal_filter_matches_the_independent_solver():
+    filt = CBFFilter(CONFORMAL_SAFE, CONFORMAL.cbf, CFG.actuator, CFG.controller)
+    solved = modified = 0
+    for m, u_l, nominal in _instances(200, seed=9):
+        r = filt.certify(nominal, m, u_l)
+        G, b, h = _rows(m, u_l, CONFORMAL_SAFE)
+        np.testing.assert_allclose(r.h, h)
+        ref = _reference(nominal, G, b)
+        if ref is None:
+            assert r.slack > 0
+            continue
+        solved += 1
+        modified += r.modified
+        np.testing.assert_allclose(r.u, ref, atol=1e-5)
+        assert np.all(G @ r.u >= b - 1e-6)
+    assert solved > 150 and modified > 20
+
+
+def test_the_margin_mode_and_the_margins_given_must_agree():
+    with pytest.raises(ValueError, match="needs conformal margins"):
+        SafeSet.from_config(CONFORMAL.camera, CONFORMAL.cbf)
+    with pytest.raises(ValueError, match="takes no conformal margins"):
+        make_filter("cbf", CFG.camera, CFG.cbf, CFG.actuator, CFG.controller, MARGIN)
 
 
 def test_the_bearing_bound_narrows_by_the_leader_half_width_at_its_range():

@@ -8,7 +8,11 @@ The filter enforces a smaller set (SafeSet.from_config): margins, and the bearin
 by the leader's half-width r seen at range L, beta(L) = atan(r / L), so that the whole body
 stays in view: h3 = phi + psi - beta(L), h4 = psi - phi - beta(L). Then dh3/dt and dh4/dt gain
 k dL/dt with k = -beta'(L) = r / (L^2 + r^2), which adds k times the L row of g to their rows of
-G and k times the L row of f u_{i-1} to their drift.
+G and k times the L row of f u_{i-1} to their drift. The margins are fixed numbers (cbf.margin_m,
+margin_rad) or conformal ones, smooth functions m_L, m_phi of the estimated (L, phi) from a
+calibration (agents/control/margin.py): h1 = L - D_min - m_L, h2 = D_max - m_L - L,
+h3 = phi + psi_max - beta(L) - m_phi, h4 = psi_max - phi - beta(L) - m_phi, whose gradients enter
+the rows the same way (constraint_rows).
 
 Forward invariance with linear class-K functions gamma_j h_j needs, affine in u_i = [v, omega],
 
@@ -30,6 +34,7 @@ import numpy as np
 import osqp
 from scipy import sparse
 
+from agents.control.margin import ConformalMargin
 from common.config import ActuatorConfig, CameraConfig, CBFConfig, ControllerConfig
 from common.geometry import fov_barriers
 
@@ -44,17 +49,24 @@ class Measurement(NamedTuple):
 
 @dataclass(frozen=True)
 class SafeSet:
-    """Bounds the filter enforces: [L_min, L_max] metres and |phi| <= psi - atan(r / L) rad,
-    r [m] the leader's half-width (0: its centre only)."""
+    """Bounds the filter enforces: [L_min + m_L, L_max - m_L] metres and |phi| <= psi - atan(r / L) - m_phi
+    rad, r [m] the leader's half-width (0: its centre only) and m_L, m_phi the conformal margins at the
+    estimated state (margin; None: 0, the fixed margins being part of L_min, L_max and psi)."""
 
     L_min: float
     L_max: float
     psi: float
     r: float = 0.0
+    margin: ConformalMargin | None = None
 
     @classmethod
-    def from_config(cls, camera: CameraConfig, cbf: CBFConfig) -> "SafeSet":
-        """The camera's set, shrunk by the filter's margins and the leader's half-width."""
+    def from_config(cls, camera: CameraConfig, cbf: CBFConfig, margin: ConformalMargin | None = None) -> "SafeSet":
+        """The camera's set, shrunk by the filter's margins (cbf.margin: fixed, or conformal from `margin`)
+        and the leader's half-width."""
+        if (cbf.margin == "conformal") != (margin is not None):
+            raise ValueError(f"cbf.margin {cbf.margin!r} {'needs' if margin is None else 'takes no'} conformal margins")
+        if margin is not None:
+            return cls(camera.depth_min_m, camera.depth_max_m, camera.psi_max_rad, cbf.leader_half_width_m, margin)
         return cls(
             L_min=camera.depth_min_m + cbf.margin_m,
             L_max=camera.depth_max_m - cbf.margin_m,
@@ -64,7 +76,19 @@ class SafeSet:
 
     def barriers(self, L: float, phi: float) -> tuple[float, float, float, float]:
         """h1..h4; all >= 0 inside the set."""
-        return fov_barriers(L, phi, self.L_min, self.L_max, self.psi - math.atan2(self.r, L))
+        return self.barriers_and_slopes(L, phi)[0]
+
+    def barriers_and_slopes(self, L: float, phi: float) -> tuple[tuple[float, float, float, float], tuple]:
+        """(h1..h4, their slopes (dh1/dL, dh1/dphi, ..., dh4/dL, dh4/dphi)) [1, 1/m, rad/m, 1]; with the
+        half-width gain k = width_gain(L) and no conformal margin the slopes are (1, 0, -1, 0, k, 1, k, -1)."""
+        k = self.width_gain(L)
+        psi = self.psi - math.atan2(self.r, L)
+        if self.margin is None:
+            return fov_barriers(L, phi, self.L_min, self.L_max, psi), (1.0, 0.0, -1.0, 0.0, k, 1.0, k, -1.0)
+        m = self.margin.at(L, phi)
+        h = fov_barriers(L, phi, self.L_min + m.m_L, self.L_max - m.m_L, psi - m.m_phi)
+        return h, (1.0 - m.dmL_dL, -m.dmL_dphi, -1.0 - m.dmL_dL, -m.dmL_dphi,
+                   k - m.dmphi_dL, 1.0 - m.dmphi_dphi, k - m.dmphi_dL, -1.0 - m.dmphi_dphi)
 
     def width_gain(self, L: float) -> float:
         """k = d/dL of the bearing bound psi - atan(r / L): r / (L^2 + r^2) [rad/m]."""
@@ -109,20 +133,27 @@ def constraint_rows(
     for 4x2): G row-major (8 numbers), b (4), h (4). Rows 1-2 in m/s, rows 3-4 in rad/s; d [m] is the
     follower's camera offset; u_leader = [v m/s, omega rad/s].
 
-    G = A g + Cbar and b = -gamma h - (A f - Cbar) u_leader, with the bearing rows of A gaining k in
-    their L column (k = SafeSet.width_gain)."""
+    Each barrier depends on (L, phi) only, so with its slopes (h_L, h_phi) (SafeSet.barriers_and_slopes)
+    and phi' = omega_{i-1} - omega_i - alpha', its row is
+
+        G_j = h_L g_L - h_phi (g_a + [0, 1]),   b_j = -gamma_j h_j - h_L f_L + h_phi (f_a - omega_{i-1}),
+
+    g_L, g_a the rows of g and f_L, f_a those of f u_leader. With slopes (1, 0), (-1, 0), (k, 1), (k, -1)
+    this is G = A g + Cbar and b = -gamma h - (A f - Cbar) u_leader, the bearing rows of A gaining the
+    half-width gain k in their L column; a conformal margin's gradient enters through the slopes."""
     L, alpha, phi = meas
     c, s = math.cos(phi), math.sin(phi)
     g00, g01, g10, g11 = -c, -d * s, -s / L, d * c / L  # g = [[-cos phi, -d sin phi], [-sin phi / L, d cos phi / L]]
+    g11 += 1.0  # the alpha row of g plus [0, 1] (from phi' = omega_{i-1} - omega_i - alpha')
     vl, wl = float(u_leader[0]), float(u_leader[1])
     fL = math.cos(alpha) * vl  # row L of f u_leader, f = [[cos a, 0], [-sin a / L, 1]]
     fa = -math.sin(alpha) / L * vl + wl  # row alpha of f u_leader
-    h = safe.barriers(L, phi)
-    k = safe.width_gain(L)
+    h, (a1, p1, a2, p2, a3, p3, a4, p4) = safe.barriers_and_slopes(L, phi)
     g1, g2, g3, g4 = gamma
-    # A g + Cbar: rows (g_L), (-g_L), (-g_a - [0,1] + k g_L), (g_a + [0,1] + k g_L); (A f - Cbar) u_l likewise.
-    G = [g00, g01, -g00, -g01, -g10 + k * g00, -g11 - 1.0 + k * g01, g10 + k * g00, g11 + 1.0 + k * g01]
-    b = [-g1 * h[0] - fL, -g2 * h[1] + fL, -g3 * h[2] + fa - wl - k * fL, -g4 * h[3] - fa + wl - k * fL]
+    G = [a1 * g00 - p1 * g10, a1 * g01 - p1 * g11, a2 * g00 - p2 * g10, a2 * g01 - p2 * g11,
+         a3 * g00 - p3 * g10, a3 * g01 - p3 * g11, a4 * g00 - p4 * g10, a4 * g01 - p4 * g11]
+    b = [-g1 * h[0] + p1 * fa - p1 * wl - a1 * fL, -g2 * h[1] + p2 * fa - p2 * wl - a2 * fL,
+         -g3 * h[2] + p3 * fa - p3 * wl - a3 * fL, -g4 * h[3] + p4 * fa - p4 * wl - a4 * fL]
     return G, b, h
 
 
@@ -339,10 +370,12 @@ class CBFFilter:
 
 
 def make_filter(
-    kind: str, camera: CameraConfig, cbf: CBFConfig, actuator: ActuatorConfig, controller: ControllerConfig
+    kind: str, camera: CameraConfig, cbf: CBFConfig, actuator: ActuatorConfig, controller: ControllerConfig,
+    margin: ConformalMargin | None = None,
 ) -> SafetyFilter:
-    """'cbf' for the CBF-QP filter, 'baseline' for the pass-through."""
-    safe = SafeSet.from_config(camera, cbf)
+    """'cbf' for the CBF-QP filter, 'baseline' for the pass-through; margin: the calibration's margins when
+    cbf.margin is 'conformal'."""
+    safe = SafeSet.from_config(camera, cbf, margin)
     if kind == "cbf":
         return CBFFilter(safe, cbf, actuator, controller)
     if kind == "baseline":

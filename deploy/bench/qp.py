@@ -3,7 +3,9 @@
 All four solve the same QP on the same random states, interleaved call by call so that machine
 noise hits them alike:
 - filter:        CBFFilter.certify (OSQP set up once, updated in place, warm started; its answer
-                 KKT-checked, exact_qp when the check fails);
+                 KKT-checked, exact_qp when the check fails), fixed margins;
+- conformal:     the same filter with conformal margins (--calibration, else an example grid of
+                 quantiles): the margins and their gradients at each state enter its rows;
 - exact:         exact_qp alone, the filter's last resort (37 candidate points in plain Python);
 - fresh_setup:   a new OSQP problem set up and solved each call (sparse matrices built per call);
 - rebuilt:       the QP written the way CBF code usually is: a cvxpy problem built each call and
@@ -20,7 +22,9 @@ import numpy as np
 
 from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows, exact_qp, qp_rows
 from agents.control.formation import FormationController
-from common.config import FovguardConfig
+from agents.control.margin import ConformalMargin
+from common.calibration import FORMAT, Calibration, DataSource, default_edges, load_calibration, settings_from_config
+from common.config import FovguardConfig, load_config
 
 BLOCK = 50
 HELP = "median/p99 microseconds of one CBF-QP filter call vs a fresh OSQP setup and a cvxpy rebuild"
@@ -29,6 +33,22 @@ HELP = "median/p99 microseconds of one CBF-QP filter call vs a fresh OSQP setup 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calls", type=int, default=3000, help="calls per variant")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--calibration", help="calibration file for the conformal variant (default: an example grid)")
+
+
+def example_calibration(cfg: FovguardConfig) -> Calibration:
+    """A calibration of the default bins with made-up quantiles that grow with range and near the edge."""
+    r_edges, p_edges = default_edges(cfg)
+    shape = (len(r_edges) - 1, len(p_edges) - 1)
+    grid = lambda f: tuple(tuple(f(i, j) for j in range(shape[1])) for i in range(shape[0]))  # noqa: E731
+    return Calibration(
+        format=FORMAT, model="example", model_sha256="0" * 64, alpha=0.05, min_scores=1,
+        settings=settings_from_config(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
+        n=grid(lambda i, j: 100), group=grid(lambda i, j: i * shape[1] + j),
+        q_phi_rad=grid(lambda i, j: 0.03 + 0.01 * i + 0.04 * j), q_L_m=grid(lambda i, j: 0.05 * 2 ** i),
+        mlp_n=grid(lambda i, j: 100), mlp_q_phi_rad=grid(lambda i, j: 0.1), data=(DataSource(
+            env="example", seeds=(0,), frames_per_drive=1, scores=100),),
+    )
 
 
 def _states(n: int, seed: int, cfg: FovguardConfig):
@@ -54,13 +74,17 @@ def run(args: argparse.Namespace) -> dict:
     cfg = FovguardConfig()
     safe = SafeSet.from_config(cfg.camera, cfg.cbf)
     filt = CBFFilter(safe, cfg.cbf, cfg.actuator, cfg.controller)
+    cal = load_calibration(args.calibration) if args.calibration else example_calibration(cfg)
+    conformal_cbf = load_config(None, {"cbf.margin": "conformal", "cbf.calibration": args.calibration or "example"}).cbf
+    conformal_safe = SafeSet.from_config(cfg.camera, conformal_cbf, ConformalMargin(cal))
+    conformal = CBFFilter(conformal_safe, cfg.cbf, cfg.actuator, cfg.controller)
     gamma, d = tuple(cfg.cbf.gamma), cfg.controller.d_m
     ub = np.array([cfg.actuator.v_max_mps, cfg.actuator.w_max_rps])
     P = np.diag([cfg.cbf.weight_v, cfg.cbf.weight_w])
     eps = dict(eps_abs=cfg.cbf.eps, eps_rel=cfg.cbf.eps, max_iter=cfg.cbf.max_iter, polishing=False)
     states = list(_states(args.calls, args.seed, cfg))
-    times: dict[str, list[float]] = {"filter": [], "exact": [], "fresh": [], "rebuilt": []}
-    sols: dict[str, list] = {"filter": [], "exact": [], "fresh": [], "rebuilt": []}
+    times: dict[str, list[float]] = {"filter": [], "conformal": [], "exact": [], "fresh": [], "rebuilt": []}
+    sols: dict[str, list] = {name: [] for name in times}
     p, box = (cfg.cbf.weight_v, cfg.cbf.weight_w), (cfg.actuator.v_max_mps, cfg.actuator.w_max_rps)
 
     def exact(m, u_l, nominal):
@@ -87,7 +111,9 @@ def run(args: argparse.Namespace) -> dict:
         return u.value
 
     variants = {
-        "filter": lambda m, u_l, n: filt.certify(n, m, u_l).u, "exact": exact, "fresh": fresh, "rebuilt": rebuilt,
+        "filter": lambda m, u_l, n: filt.certify(n, m, u_l).u,
+        "conformal": lambda m, u_l, n: conformal.certify(n, m, u_l).u,
+        "exact": exact, "fresh": fresh, "rebuilt": rebuilt,
     }
     # Blocks of BLOCK calls per variant, interleaved: side by side in time, yet each variant runs
     # with its own code and data in cache, as it would in a control loop.
@@ -104,10 +130,12 @@ def run(args: argparse.Namespace) -> dict:
         for a, b in zip(sols["filter"], sols[other])
         if b is not None
     )
-    f, ex, fr, rb = (_stats(times[k]) for k in ("filter", "exact", "fresh", "rebuilt"))
+    f, cf, ex, fr, rb = (_stats(times[k]) for k in ("filter", "conformal", "exact", "fresh", "rebuilt"))
     return {
         "calls": args.calls,
         "filter_us": f,
+        "conformal_filter_us": cf,
+        "conformal_margins": args.calibration or "example grid",
         "exact_qp_us": ex,
         "fresh_setup_us": fr,
         "rebuilt_us": rb,

@@ -1,0 +1,97 @@
+"""The conformal safety margins: a smooth function of the estimated state (L~ [m], phi~ [rad]).
+
+A calibration (common/calibration.py) gives one quantile per bin of (L, |phi|). The filter needs
+margins m_L(L, phi) [m] and m_phi(L, phi) [rad] that are differentiable (their gradient enters the
+barrier rows), so each axis gets nodes at its bin centres and its inner bin edges, and the margin
+is the tensor-product smoothstep blend of the node values,
+
+    s(t) = t^2 (3 - 2 t),   m(x, y) = sum over the 2 x 2 nodes around (x, y) of weights s or 1 - s,
+
+with x = L and y = |phi|. A centre node carries its bin's quantile, an edge node the largest
+quantile of the bins it touches, so the margin is never below the quantile of the bin the estimate
+lies in (the per-bin guarantee carries over) and is exactly that quantile at each bin's centre.
+s'(0) = s'(1) = 0 makes the margin C1 with a zero gradient at every node; below the first and
+above the last node it is constant. The first |phi| node is the centre of the centre bin (> 0), so
+the margin is flat around phi = 0 and |phi| costs no smoothness.
+"""
+
+from __future__ import annotations
+
+import bisect
+from pathlib import Path
+from typing import NamedTuple
+
+from common.calibration import Calibration, load_checked
+from common.config import FovguardConfig
+
+
+class MarginValue(NamedTuple):
+    """m_L [m] and m_phi [rad] at a state, with their partial derivatives by L [1/m] and phi [1/rad]."""
+
+    m_L: float
+    dmL_dL: float
+    dmL_dphi: float
+    m_phi: float
+    dmphi_dL: float
+    dmphi_dphi: float
+
+
+def _nodes(edges: tuple[float, ...]) -> tuple[list[float], list[tuple[int, ...]]]:
+    """Node positions along one axis (each bin's centre and each inner edge, ascending) and the bins each touches."""
+    pos: list[float] = []
+    touches: list[tuple[int, ...]] = []
+    for i in range(len(edges) - 1):
+        if i > 0:
+            pos.append(edges[i])
+            touches.append((i - 1, i))
+        pos.append(0.5 * (edges[i] + edges[i + 1]))
+        touches.append((i,))
+    return pos, touches
+
+
+def _segment(nodes: list[float], x: float) -> tuple[int, float, float]:
+    """(k, s, ds/dx): x between nodes k and k+1 with blend weight s on node k+1; constant outside the nodes
+    (and the first node's value for NaN)."""
+    if not x > nodes[0]:
+        return 0, 0.0, 0.0
+    if x >= nodes[-1]:
+        return len(nodes) - 2, 1.0, 0.0
+    k = bisect.bisect_right(nodes, x) - 1
+    width = nodes[k + 1] - nodes[k]
+    t = (x - nodes[k]) / width
+    return k, t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t) / width
+
+
+class ConformalMargin:
+    """m_L and m_phi of one calibration as smooth functions of the estimated (L, phi) (module docstring)."""
+
+    def __init__(self, cal: Calibration) -> None:
+        self.range_nodes, r_touch = _nodes(cal.range_edges_m)
+        self.phi_nodes, p_touch = _nodes(cal.abs_phi_edges_rad)
+
+        def node_values(q: tuple[tuple[float, ...], ...]) -> list[list[float]]:
+            return [[max(q[i][j] for i in ri for j in pj) for pj in p_touch] for ri in r_touch]
+
+        self._q_L = node_values(cal.q_L_m)
+        self._q_phi = node_values(cal.q_phi_rad)
+
+    def at(self, L: float, phi: float) -> MarginValue:
+        """The margins and their gradients at the estimated state L [m], phi [rad]."""
+        i, sx, dsx = _segment(self.range_nodes, L)
+        y = -phi if phi < 0.0 else phi
+        j, sy, dsy = _segment(self.phi_nodes, y)
+        sign = -1.0 if phi < 0.0 else 1.0
+        out = []
+        for q in (self._q_L, self._q_phi):
+            a, b, c, d = q[i][j], q[i + 1][j], q[i][j + 1], q[i + 1][j + 1]  # (x, y) = (0, 0), (1, 0), (0, 1), (1, 1)
+            low, high = a + sx * (b - a), c + sx * (d - c)  # along L at the lower and the upper |phi| node
+            out += [low + sy * (high - low), dsx * ((b - a) + sy * ((d - c) - (b - a))), sign * dsy * (high - low)]
+        return MarginValue(*out)
+
+
+def load_margin(cfg: FovguardConfig, model: str | Path | None) -> ConformalMargin | None:
+    """None with cbf.margin 'fixed'; with 'conformal' the margins of cfg.cbf.calibration, refused (CalibrationError,
+    one line) unless made for the model file `model` (None: no model in use, e.g. an oracle) and cfg's settings."""
+    if cfg.cbf.margin != "conformal":
+        return None
+    return ConformalMargin(load_checked(cfg.cbf.calibration, cfg, model))

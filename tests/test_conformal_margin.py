@@ -1,0 +1,78 @@
+"""The conformal margin: never below its bin's quantile, its bin's quantile at each centre, C1 with the
+gradient it reports, flat around phi = 0."""
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.control.margin import ConformalMargin
+from common.calibration import Calibration
+from conftest import calibration_doc
+
+CAL = Calibration.model_validate(calibration_doc(seed=3))
+MARGIN = ConformalMargin(CAL)
+R, P = CAL.range_edges_m, CAL.abs_phi_edges_rad
+
+
+def _states(n: int, seed: int = 0) -> list[tuple[float, float]]:
+    rng = np.random.default_rng(seed)
+    return [(float(rng.uniform(R[0] - 0.2, R[-1] + 0.5)), float(rng.uniform(-P[-1] - 0.05, P[-1] + 0.05)))
+            for _ in range(n)]
+
+
+def test_the_margin_is_never_below_the_quantile_of_the_bin_of_the_state():
+    tight = 0
+    for L, phi in _states(5000):
+        i, j = CAL.cell(L, phi)
+        m = MARGIN.at(L, phi)
+        assert m.m_L >= CAL.q_L_m[i][j] - 1e-12 and m.m_phi >= CAL.q_phi_rad[i][j] - 1e-12
+        tight += m.m_phi < CAL.q_phi_rad[i][j] + 1e-9
+    assert tight > 500  # and equals it over a good part of the space, not only far above
+
+
+def test_at_each_bin_centre_the_margin_is_that_bins_quantile():
+    for i in range(len(R) - 1):
+        for j in range(len(P) - 1):
+            L, phi = 0.5 * (R[i] + R[i + 1]), 0.5 * (P[j] + P[j + 1])
+            for sign in (1.0, -1.0):
+                m = MARGIN.at(L, sign * phi)
+                assert m.m_L == pytest.approx(CAL.q_L_m[i][j]) and m.m_phi == pytest.approx(CAL.q_phi_rad[i][j])
+
+
+def test_the_gradient_is_the_finite_difference_of_the_margin():
+    eps = 1e-7
+    for L, phi in _states(2000, seed=1):
+        m = MARGIN.at(L, phi)
+        dL = [(a - b) / (2 * eps) for a, b in zip(MARGIN.at(L + eps, phi), MARGIN.at(L - eps, phi))]
+        dp = [(a - b) / (2 * eps) for a, b in zip(MARGIN.at(L, phi + eps), MARGIN.at(L, phi - eps))]
+        np.testing.assert_allclose([m.dmL_dL, m.dmphi_dL], [dL[0], dL[3]], atol=2e-5)
+        np.testing.assert_allclose([m.dmL_dphi, m.dmphi_dphi], [dp[0], dp[3]], atol=2e-5)
+
+
+def test_value_and_gradient_are_continuous_across_every_node_and_phi_zero():
+    """C1: at the bin centres and edges (where the blend changes segment) both sides agree; phi = 0 is flat."""
+    eps = 1e-9
+    nodes_L = [0.5 * (a + b) for a, b in zip(R, R[1:])] + list(R[1:-1])
+    nodes_p = [0.5 * (a + b) for a, b in zip(P, P[1:])] + list(P[1:-1])
+    for x in nodes_L:
+        for phi in (0.1, 0.4, 0.45, -0.47):
+            a, b = MARGIN.at(x - eps, phi), MARGIN.at(x + eps, phi)
+            np.testing.assert_allclose(a, b, atol=1e-6)
+    for y in nodes_p + [0.0]:
+        for L in (0.7, 1.3, 2.9, 5.0):
+            a, b = MARGIN.at(L, y - eps), MARGIN.at(L, y + eps)
+            np.testing.assert_allclose(a, b, atol=1e-6)
+    assert MARGIN.at(1.5, 0.0).dmphi_dphi == 0.0 and MARGIN.at(1.5, 0.1).dmphi_dphi == 0.0
+
+
+def test_the_margin_is_even_in_phi():
+    for L, phi in _states(200, seed=2):
+        a, b = MARGIN.at(L, phi), MARGIN.at(L, -phi)
+        assert (a.m_L, a.dmL_dL, a.m_phi, a.dmphi_dL) == (b.m_L, b.dmL_dL, b.m_phi, b.dmphi_dL)
+        assert (a.dmL_dphi, a.dmphi_dphi) == (-b.dmL_dphi, -b.dmphi_dphi)
+
+
+def test_non_finite_states_give_finite_margins():
+    for L, phi in ((math.nan, 0.1), (1.5, math.nan), (math.inf, -math.inf)):
+        assert all(math.isfinite(x) for x in MARGIN.at(L, phi))
