@@ -16,6 +16,7 @@ import numpy as np
 from agents.control.cbf import FilterResult, Measurement, make_filter
 from agents.control.feedforward import LeaderInputFilter
 from agents.control.formation import FormationController
+from agents.control.margin import ConformalMargin
 from agents.perception.estimate import Estimator, PerceptionEstimate
 from common.config import FovguardConfig
 from common.geometry import Pose, alpha_from_bearing, wrap_angle
@@ -75,14 +76,16 @@ class StepOutput:
 
 
 class FollowerCore:
-    """Estimate -> alpha from headings -> formation controller -> safety filter."""
+    """Estimate -> alpha from headings -> formation controller -> safety filter (margin: the conformal
+    margins when cfg.cbf.margin is 'conformal', agents.control.margin.load_margin)."""
 
-    def __init__(self, cfg: FovguardConfig, controller: str, estimator: Estimator) -> None:
+    def __init__(self, cfg: FovguardConfig, controller: str, estimator: Estimator,
+                 margin: ConformalMargin | None = None) -> None:
         self.cfg = cfg
         self.controller_kind = controller
         self.estimator = estimator
         self.controller = FormationController(cfg.controller)
-        self.filter = make_filter(controller, cfg.camera, cfg.cbf, cfg.actuator, cfg.controller)
+        self.filter = make_filter(controller, cfg.camera, cfg.cbf, cfg.actuator, cfg.controller, margin)
         self.schedule = StageSchedule.from_config(cfg.scenario)
         self.stale_after_s = cfg.link.stale_after_s
         self.hold_lost_s = cfg.controller.hold_lost_s

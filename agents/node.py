@@ -34,6 +34,7 @@ from collections import Counter, OrderedDict
 import numpy as np
 
 from agents.admission import LeaderGate, SimClock
+from agents.control.margin import ConformalMargin
 from agents.core import FollowerCore, LeaderCore, LeaderState, Odometry, StepOutput
 from agents.perception.estimate import TIMED_PARTS
 from common.bus import Bus
@@ -79,7 +80,7 @@ class AgentNode:
 
     def __init__(self, cfg: FovguardConfig, robot: int, leader: int | None, bus: Bus, route: OvalRoute,
                  controller: str = "cbf", estimator: str = "oracle", model_path: str | None = None,
-                 recorder: Recorder | None = None) -> None:
+                 recorder: Recorder | None = None, margin: ConformalMargin | None = None) -> None:
         if leader is not None and (leader == robot or leader < 0):
             raise ValueError(f"robot {robot} cannot follow robot {leader}")
         self.cfg, self.i, self.leader, self.bus = cfg, robot, leader, bus
@@ -121,7 +122,7 @@ class AgentNode:
             self.gate = None
         else:
             self.estimator = make_estimator(estimator, cfg, model_path, seed=cfg.estimator.oracle_seed + robot)
-            self.core = FollowerCore(cfg, controller, self.estimator)
+            self.core = FollowerCore(cfg, controller, self.estimator, margin)
             self.link = LinkImpairment.from_config(cfg.link, seed=cfg.link.seed + robot)
             self.gate = LeaderGate(silence_s=cfg.link.stale_after_s)
             self._link_lock = threading.Lock()

@@ -20,7 +20,7 @@ from common.security import Topology, load_identity
 from deploy.errors import out_dir
 from deploy.nodes import bus_security, stop_on_signals
 from deploy.processes import Children, RunFailed, free_port
-from deploy.run_config import config_from_args, write_run_config
+from deploy.run_config import calibration_overrides, config_from_args, write_run_config
 from deploy.run_record import RunRecord, run_gaps, summarise, write_run
 
 
@@ -48,6 +48,7 @@ class LaunchPlan:
 
 def plan_launch(args: argparse.Namespace) -> LaunchPlan:
     """Check the arguments and resolve the run's config (args is left as it was)."""
+    from agents.control.margin import load_margin
     from agents.node import require_model
 
     if args.robots < 2:
@@ -66,7 +67,8 @@ def plan_launch(args: argparse.Namespace) -> LaunchPlan:
         extra["runtime.clock"] = "lockstep"
     if args.estimator == "oracle":
         extra["security.truth_to_robots"] = True
-    cfg = config_from_args(args, extra)
+    cfg = config_from_args(args, {**extra, **calibration_overrides(args.calibration)})
+    load_margin(cfg, args.model if args.estimator == "learned" else None)  # a calibration refused before any child
     out = out_dir(args.out)
     if not cfg.security.insecure and cfg.security.keys is None:  # a throwaway set for this run
         from deploy.keys import make_keys

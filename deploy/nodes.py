@@ -74,7 +74,11 @@ def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun
 
 def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: str, estimator: str,
               model: str | None, rerun: str | None) -> int:
-    """One robot process until the simulator's clock says 'done' (or SIGINT/SIGTERM)."""
+    """One robot process until the simulator's clock says 'done' (or SIGINT/SIGTERM). A follower's conformal
+    margins are loaded and checked against its model before any session opens."""
+    from agents.control.margin import load_margin
+
+    margin = load_margin(cfg, model if estimator == "learned" else None) if leader is not None else None
     oracle = estimator == "oracle" and leader is not None
     if oracle and not (cfg.security.insecure or cfg.security.truth_to_robots):
         raise ConfigError("security: --estimator oracle reads ground truth: give every process "
@@ -91,7 +95,8 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
           Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s, security=security,
               lossless=cfg.runtime.clock == "lockstep") as bus):
         try:
-            node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun))
+            node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun),
+                             margin)
         except (ValueError, OSError) as err:  # a model file that is missing, unreadable or not a model
             raise UsageError(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
         freeze_startup_objects()

@@ -55,8 +55,10 @@ class Run:
 
 
 class Reporter:
-    def __init__(self, out: Path, model: Path, plan: Plan, reuse: bool, config: str | None) -> None:
+    def __init__(self, out: Path, model: Path, plan: Plan, reuse: bool, config: str | None,
+                 calibration: str | None = None) -> None:
         self.out, self.model, self.plan, self.reuse = out, model, plan, reuse
+        self.calibration = calibration  # every run's conformal margins (None: the fixed ones)
         self.config_path = out / "scenario.toml"
         base = load_config(config)
         stages = [
@@ -85,6 +87,8 @@ class Reporter:
                "--config", str(self.config_path), "--out", str(d)]
         if estimator == "learned":
             cmd += ["--model", str(self.model)]
+        if self.calibration:
+            cmd += ["--calibration", self.calibration]
         done = d / "metrics.json"
         if not (self.reuse and done.is_file() and json.loads(done.read_text()).get("completed")):
             print(f"[report] {name}: {shlex.join(cmd[2:])}", flush=True)
@@ -177,12 +181,14 @@ def _heatmap(values: np.ndarray, drops, lats, title: str, fmt: str, out: Path, c
     plt.close(fig)
 
 
-def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config: str | None = None) -> Path:
+def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config: str | None = None,
+                calibration: str | None = None) -> Path:
+    """Every experiment, its figures and DIR/report.md; calibration: conformal margins for every run."""
     if not model.is_file():
         raise UsageError(f"model {model} not found: train one with `fovguard train` (make demo does)")
     out.mkdir(parents=True, exist_ok=True)
     plan = Plan.make(quick)
-    rep = Reporter(out, model, plan, reuse, config)
+    rep = Reporter(out, model, plan, reuse, config, calibration)
     cfg = rep.cfg
     t_start = time.monotonic()
     md = ["# fovguard: the paper's experiments, measured", ""]
@@ -290,7 +296,9 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
            f"- total wall time: {elapsed / 60:.1f} min; "
            f"stages {', '.join(f'{st.duration_s:g}' for st in rep.cfg.scenario.stages)} s"
            + (" (--quick)" if quick else ""),
-           f"- regenerate: `fovguard report --out {out}{' --quick' if quick else ''} --model {model}`",
+           f"- safety margins: {f'conformal, {calibration}' if calibration else 'fixed (cbf.margin_rad, margin_m)'}",
+           f"- regenerate: `fovguard report --out {out}{' --quick' if quick else ''} --model {model}"
+           f"{f' --calibration {calibration}' if calibration else ''}`",
            "", "Runs (each with metrics.json, record.npz, pairs.png, run.rrd under runs/):", "",
            *[f"- `{c}`" for c in rep.log], "",
            *[f"`{a}` has the setting of `{r}` and is that run (runs/{r})." for a, r in rep.aliases.items()], ""]

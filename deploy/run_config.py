@@ -37,6 +37,18 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="plain TCP without identities or access control: anyone reaching an endpoint may publish")
 
 
+def add_calibration_argument(p: argparse.ArgumentParser) -> None:
+    """--calibration PATH: the conformal margins of `fovguard calibrate` (sets cbf.margin and cbf.calibration)."""
+    p.add_argument("--calibration", metavar="PATH",
+                   help="calibration file from `fovguard calibrate`: the filter's margins become its conformal "
+                   "quantiles (cbf.margin = conformal), refused unless made for the model in use")
+
+
+def calibration_overrides(path: str | None) -> dict:
+    """The config overrides of --calibration PATH (none without it)."""
+    return {"cbf.margin": "conformal", "cbf.calibration": path} if path else {}
+
+
 def _env_list(name: str) -> list[str]:
     return [x.strip() for x in os.environ.get(name, "").split(",") if x.strip()]
 

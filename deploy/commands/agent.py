@@ -6,7 +6,7 @@ import argparse
 
 from agents.node import require_model
 from deploy.nodes import run_agent
-from deploy.run_config import add_config_arguments, config_from_args
+from deploy.run_config import add_calibration_argument, add_config_arguments, calibration_overrides, config_from_args
 
 NAME = "agent"
 HELP = "run one robot process: perception, formation controller, CBF filter over the bus"
@@ -19,6 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", choices=("learned", "oracle"), default="learned")
     p.add_argument("--model", help="bearing MLP file for --estimator learned")
     p.add_argument("--lockstep", action="store_true", help="the run uses the lockstep clock")
+    add_calibration_argument(p)
     add_config_arguments(p)
 
 
@@ -33,5 +34,6 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--listen is the simulator's: a robot only connects (--connect its hub or router)")
     if args.leader is not None:
         require_model(args.estimator, args.model)
-    cfg = config_from_args(args, {"runtime.clock": "lockstep"} if args.lockstep else None)
+    extra = {"runtime.clock": "lockstep"} if args.lockstep else {}
+    cfg = config_from_args(args, {**extra, **calibration_overrides(args.calibration)})
     return run_agent(cfg, args.id, args.leader, args.controller, args.estimator, args.model, args.rerun)

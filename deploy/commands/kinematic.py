@@ -10,6 +10,7 @@ from common.messages import MAX_ROBOTS
 from deploy.cli import UsageError
 from deploy.errors import out_dir
 from deploy.kinematic import run_chain
+from deploy.run_config import add_calibration_argument, calibration_overrides
 from sim.metrics import compute_metrics
 from sim.plots import plot_pairs
 
@@ -27,6 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-L", type=float, help="std of the noise on measured L [m]")
     p.add_argument("--noise-phi", type=float, help="std of the noise on measured phi [rad]")
     p.add_argument("--out", required=True, help="output directory")
+    add_calibration_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,12 +40,15 @@ def run(args: argparse.Namespace) -> int:
             ("estimator.noise_L_std_m", args.noise_L), ("estimator.noise_phi_std_rad", args.noise_phi),
         ) if val is not None
     }
-    cfg = load_config(args.config, overrides)
+    cfg = load_config(args.config, {**overrides, **calibration_overrides(args.calibration)})
+    from agents.control.margin import load_margin
+
+    margin = load_margin(cfg, None)  # the chain's estimator is the noisy oracle: no model to match
     out = out_dir(args.out)
     kinds = ("cbf", "baseline") if args.compare else (args.controller,)
     runs, metrics = {}, {}
     for kind in kinds:
-        log = run_chain(cfg, args.robots, kind)
+        log = run_chain(cfg, args.robots, kind, margin=margin)
         runs[kind] = log.arrays()
         metrics[kind] = compute_metrics(runs[kind], cfg, kind, "oracle", args.robots, links=log.links)
     doc = metrics if args.compare else metrics[args.controller]

@@ -10,7 +10,7 @@ from common.messages import MAX_ROBOTS
 from deploy.errors import UsageError
 from deploy.launch import launch
 from deploy.processes import RunFailed
-from deploy.run_config import add_config_arguments
+from deploy.run_config import add_calibration_argument, add_config_arguments
 
 NAME = "launch"
 HELP = "run the simulator and N robot processes locally; write DIR/metrics.json, pairs.png, run.rrd"
@@ -31,6 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, help="loopback port of the simulator's endpoint (default: a free one)")
     p.add_argument("--no-rrd", action="store_true", help="do not record run.rrd")
     p.add_argument("--out", required=True, help="output directory")
+    add_calibration_argument(p)
     add_config_arguments(p)
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from common.calibration import load_checked
 from common.config import load_config
 from deploy.errors import out_dir
+from deploy.run_config import add_calibration_argument
 
 NAME = "report"
 HELP = "run the paper's experiments through `fovguard launch` (lockstep) and write DIR/report.md with figures"
@@ -18,13 +20,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="short stages and reduced grids (for CI)")
     p.add_argument("--reuse", action="store_true", help="reuse runs already complete in DIR/runs")
     p.add_argument("--config", help="TOML overriding the defaults (the report sets the stage lengths)")
+    add_calibration_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from agents.perception.model_io import load_model, settings_from_config
     from deploy.report import make_report
 
-    load_model(args.model, settings_from_config(load_config(args.config)))  # refused here, not by the first run
-    path = make_report(out_dir(args.out), Path(args.model), args.quick, args.reuse, args.config)
+    cfg = load_config(args.config)
+    load_model(args.model, settings_from_config(cfg))  # refused here, not by the first run
+    if args.calibration:
+        load_checked(args.calibration, cfg, args.model)  # likewise
+    path = make_report(out_dir(args.out), Path(args.model), args.quick, args.reuse, args.config, args.calibration)
     print(f"wrote {path}")
     return 0
