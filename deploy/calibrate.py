@@ -1,0 +1,181 @@
+"""Conformal calibration of the learned estimator: the scores, the bins, the quantiles (`fovguard calibrate`).
+
+Drives are rendered as in deploy/drive.py (the leader on the world's route, the follower placed at a
+slowly varying pair state, here sweeping L over 0.7-7.5 m and phi over +-0.5 rad so that every bin
+is visited), and the learned estimator runs on every frame as on a robot. A frame gives a score when
+the filter would consume its estimate: the temporally filtered L~, phi~ exist and the leader was
+measured within controller.hold_lost_s. Scores are |phi~ - phi| [rad] and |L~ - L| [m] against the
+ground truth the drive placed the robots at, binned by the estimated (L~, |phi~|) (common/calibration);
+the MLP's single-image bearing |phi^ - phi| is scored over the frames that had a reading, in the same bins.
+
+Split conformal: with n scores in a bin and miscoverage alpha, the quantile is the
+ceil((n + 1)(1 - alpha))-th smallest score (infinite when that exceeds n, i.e. n < ceil(1/alpha) - 1).
+A bin with fewer than min_scores scores is pooled with its adjacent group of fewest scores until
+every group has enough; each bin then carries its group's quantile, and the merges are listed.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from common.calibration import (
+    FORMAT,
+    Calibration,
+    CalibrationError,
+    DataSource,
+    bin_of,
+    default_edges,
+    file_sha256,
+    settings_from_config,
+)
+from common.config import FovguardConfig
+from deploy.drive import DriveSpec, drive
+
+CALIBRATION_L_RANGE_M = (0.7, 7.5)  # the drives' range sweep [m]: every range bin
+CALIBRATION_PHI_AMP_RAD = 0.5  # the drives' bearing sweep [rad]: up to the FOV edge (psi_max 0.52)
+CALIBRATION_PERIOD_S = 30.0  # slow enough that range changes at most 0.36 m/s, near a formation's rates
+
+
+def conformal_rank(n: int, alpha: float) -> int:
+    """ceil((n + 1)(1 - alpha)): which smallest of n scores is the split-conformal quantile."""
+    return math.ceil(round((n + 1) * (1.0 - alpha), 9))  # round: in floats the product can overshoot an integer
+
+
+def fewest_scores(alpha: float) -> int:
+    """The smallest n with a finite quantile (conformal_rank(n) <= n), ceil(1/alpha) - 1 up to rounding."""
+    n = 1
+    while conformal_rank(n, alpha) > n:
+        n += 1
+    return n
+
+
+def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
+    """The conformal_rank(n)-th smallest of n scores; inf when n is too small for alpha."""
+    k = conformal_rank(len(scores), alpha)
+    return float(np.sort(scores)[k - 1]) if k <= len(scores) else math.inf
+
+
+def pool_bins(counts: list[list[int]], min_scores: int, names: list[list[str]]) -> tuple[list[list[int]], list[str]]:
+    """(group of each bin, one sentence per pooled group): while a group has fewer than min_scores scores, the
+    one with fewest is pooled with its adjacent group (sharing a bin edge) of fewest scores (ties: the first).
+    CalibrationError when all bins together have too few."""
+    rows, cols = len(counts), len(counts[0])
+    groups: dict[int, set[tuple[int, int]]] = {i * cols + j: {(i, j)} for i in range(rows) for j in range(cols)}
+    size = {g: sum(counts[i][j] for i, j in cells) for g, cells in groups.items()}
+    if sum(size.values()) < min_scores:
+        raise CalibrationError(f"only {sum(size.values())} scores in all bins together, fewer than the minimum "
+                               f"{min_scores}: render more or longer drives")
+    while True:
+        small = [g for g in groups if size[g] < min_scores]
+        if not small:
+            break
+        g = min(small, key=lambda x: (size[x], x))
+        near = [h for h in groups if h != g and any(abs(i - k) + abs(j - m) == 1
+                                                    for i, j in groups[g] for k, m in groups[h])]
+        h = min(near, key=lambda x: (size[x], x))
+        groups[h] |= groups.pop(g)
+        size[h] += size.pop(g)
+    order = sorted(groups, key=lambda x: min(groups[x]))
+    group = [[0] * cols for _ in range(rows)]
+    merges = []
+    for new, g in enumerate(order):
+        for i, j in groups[g]:
+            group[i][j] = new
+        if len(groups[g]) > 1:
+            parts = "; ".join(f"{names[i][j]} ({counts[i][j]})" for i, j in sorted(groups[g]))
+            merges.append(f"group {new} pools {len(groups[g])} bins, {size[g]} scores: {parts}")
+    return group, merges
+
+
+def bin_names(range_edges: tuple[float, ...], phi_edges: tuple[float, ...]) -> list[list[str]]:
+    """Each bin's name, e.g. 'L 1-2 m, |phi| 0.42-0.52 rad'."""
+    return [[f"L {a:g}-{b:g} m, |phi| {c:.2f}-{d:.2f} rad" for c, d in zip(phi_edges, phi_edges[1:])]
+            for a, b in zip(range_edges, range_edges[1:])]
+
+
+def drive_scores(r: dict, cfg: FovguardConfig) -> dict[str, np.ndarray]:
+    """The scored frames of one drive (deploy.drive.drive's rows): estimated L~ [m], phi~ [rad], filtered
+    errors err_L [m], err_phi [rad] and the MLP's error err_mlp [rad] (NaN without a reading)."""
+    t, in_view = r["t"], r["in_view"].astype(bool)
+    seen = np.where(in_view, t, -np.inf)
+    last_seen = np.maximum.accumulate(seen) if len(seen) else seen
+    use = np.isfinite(r["L_f"]) & np.isfinite(r["phi_f"]) & (t - last_seen <= cfg.controller.hold_lost_s)
+    return {"L": r["L_f"][use], "phi": r["phi_f"][use], "err_L": np.abs(r["L_f"] - r["L"])[use],
+            "err_phi": np.abs(r["phi_f"] - r["phi"])[use], "err_mlp": np.abs(r["phi_raw"] - r["phi"])[use]}
+
+
+def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames: int, alpha: float,
+              min_scores: int, cfg: FovguardConfig, progress: bool = True) -> Calibration:
+    """Render `drives` drives of `frames` frames in each world (seeds seed .. seed + drives - 1), score the
+    learned estimator of `model` on them and return the calibration (nothing is written)."""
+    if not 0.0 < alpha < 1.0:
+        raise CalibrationError(f"alpha must be in (0, 1), got {alpha}")
+    if min_scores < fewest_scores(alpha):
+        raise CalibrationError(f"the minimum scores per bin must be at least {fewest_scores(alpha)} for alpha "
+                               f"{alpha:g}: fewer give no finite quantile")
+    from agents.perception.estimator import LearnedEstimator  # torch: only for this command
+
+    est = LearnedEstimator(model, cfg)  # a bad model is refused before pybullet prints its banner
+    from sim.world import World
+
+    seeds = tuple(range(seed, seed + drives))
+    parts: list[dict[str, np.ndarray]] = []
+    sources = []
+    try:
+        for env in envs:
+            n_env = 0
+            with World(env, cfg, 2, seed=seed) as world:
+                for s in seeds:
+                    est.reset()
+                    spec = DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M,
+                                     phi_amp_rad=CALIBRATION_PHI_AMP_RAD, period_s=CALIBRATION_PERIOD_S, seed=s)
+                    parts.append(drive_scores(drive(world, est.estimate, spec, cfg, progress), cfg))
+                    n_env += len(parts[-1]["L"])
+            sources.append(DataSource(env=env, seeds=seeds, frames_per_drive=frames, scores=n_env))
+    finally:
+        est.close()
+    sc = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    r_edges, p_edges = default_edges(cfg)
+    rows, cols = len(r_edges) - 1, len(p_edges) - 1
+    cell = np.array([bin_of(r_edges, L) * cols + bin_of(p_edges, abs(phi)) for L, phi in zip(sc["L"], sc["phi"])],
+                    dtype=np.int64)
+    has_mlp = np.isfinite(sc["err_mlp"])
+    counts = [[int(np.sum(cell == i * cols + j)) for j in range(cols)] for i in range(rows)]
+    mlp_counts = [[int(np.sum(has_mlp & (cell == i * cols + j))) for j in range(cols)] for i in range(rows)]
+    group, merges = pool_bins(counts, min_scores, bin_names(r_edges, p_edges))
+    flat = np.array([group[c // cols][c % cols] for c in range(rows * cols)], dtype=np.int64)
+    in_group = flat[cell]
+
+    def grid(values: dict[int, float | None]) -> tuple:
+        return tuple(tuple(values[group[i][j]] for j in range(cols)) for i in range(rows))
+
+    ids = range(len(set(flat.tolist())))
+    mlp_q = {g: conformal_quantile(sc["err_mlp"][(in_group == g) & has_mlp], alpha) for g in ids}
+    return Calibration(
+        format=FORMAT, model=str(model), model_sha256=file_sha256(model), alpha=alpha, min_scores=min_scores,
+        settings=settings_from_config(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
+        n=tuple(map(tuple, counts)), group=tuple(map(tuple, group)),
+        q_phi_rad=grid({g: conformal_quantile(sc["err_phi"][in_group == g], alpha) for g in ids}),
+        q_L_m=grid({g: conformal_quantile(sc["err_L"][in_group == g], alpha) for g in ids}),
+        mlp_n=tuple(map(tuple, mlp_counts)), mlp_q_phi_rad=grid({g: q if math.isfinite(q) else None
+                                                                 for g, q in mlp_q.items()}),
+        merges=tuple(merges), data=tuple(sources),
+    )
+
+
+def summary_lines(cal: Calibration) -> list[str]:
+    """The calibration as a table, one line per bin, then its merges."""
+    names = bin_names(cal.range_edges_m, cal.abs_phi_edges_rad)
+    lines = [f"alpha {cal.alpha:g}: per bin, scores n, the filtered estimate's quantiles q_phi [deg] and q_L [m], "
+             "the single-image MLP's q_phi [deg] (its readings n)"]
+    for i, row in enumerate(names):
+        for j, name in enumerate(row):
+            mlp = cal.mlp_q_phi_rad[i][j]
+            lines.append(f"  {name:34s} group {cal.group[i][j]}  n {cal.n[i][j]:6d}  "
+                         f"q_phi {math.degrees(cal.q_phi_rad[i][j]):6.2f}  q_L {cal.q_L_m[i][j]:6.3f}  "
+                         f"MLP q_phi {'n/a' if mlp is None else f'{math.degrees(mlp):6.2f}'} (n {cal.mlp_n[i][j]})")
+    lines += [f"  merged: {m}" for m in cal.merges]
+    return lines

@@ -1,0 +1,49 @@
+"""`fovguard calibrate`: conformal quantiles of the learned estimator's errors on rendered drives."""
+
+from __future__ import annotations
+
+import argparse
+
+from common.config import load_config
+from deploy.cli import UsageError
+from deploy.errors import out_file
+from sim.worlds import ENVS
+
+NAME = "calibrate"
+HELP = ("conformal safety margins for a model: render drives with ground truth, score the filtered estimate "
+        "per bin of range and bearing, write the quantiles (for --calibration)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="model file from `fovguard train`")
+    p.add_argument("--env", action="append", choices=ENVS, default=None,
+                   help="world to drive in (repeatable: the scores of all are pooled; default oval)")
+    p.add_argument("--drives", type=int, default=10, help="drives per world")
+    p.add_argument("--frames", type=int, default=900, help="frames per drive (30 per second)")
+    p.add_argument("--seed", type=int, default=1000,
+                   help="drives use seeds SEED .. SEED+DRIVES-1 (test drives must use others)")
+    p.add_argument("--alpha", type=float, default=0.05, help="miscoverage: each bin covers 1 - alpha of its errors")
+    p.add_argument("--min-scores", type=int, default=50, help="a bin with fewer scores is pooled with a neighbour")
+    p.add_argument("--out", required=True, help="calibration file to write, e.g. models/oval.cal.json")
+    p.add_argument("--config", help="TOML config of the runs the calibration is for (defaults when omitted)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.drives < 1 or args.frames < 2 or args.seed < 0:
+        raise UsageError("--drives must be >= 1, --frames >= 2 and --seed >= 0")
+    if not 0.0 < args.alpha < 1.0:
+        raise UsageError(f"--alpha must be in (0, 1), got {args.alpha}")
+    cfg = load_config(args.config)
+    out = out_file(args.out)
+    from deploy.calibrate import calibrate, summary_lines  # torch, pybullet: after the checks
+
+    envs = list(dict.fromkeys(args.env or ["oval"]))
+    cal = calibrate(args.model, envs, args.drives, args.seed, args.frames, args.alpha, args.min_scores, cfg)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(cal.model_dump_json(indent=1) + "\n")
+    tmp.replace(out)
+    print("\n".join(summary_lines(cal)))
+    print(f"wrote {out} ({sum(d.scores for d in cal.data)} scores from {', '.join(d.env for d in cal.data)} "
+          f"drives, seeds {args.seed}..{args.seed + args.drives - 1})")
+    return 0
