@@ -49,17 +49,16 @@ def _nodes(edges: tuple[float, ...]) -> tuple[list[float], list[tuple[int, ...]]
     return pos, touches
 
 
-def _segment(nodes: list[float], x: float) -> tuple[int, float, float]:
+def _blend(nodes: list[float], inv_width: list[float], x: float) -> tuple[int, float, float]:
     """(k, s, ds/dx): x between nodes k and k+1 with blend weight s on node k+1; constant outside the nodes
-    (and the first node's value for NaN)."""
+    (and the first node's value for NaN). inv_width[k] = 1 / (nodes[k+1] - nodes[k])."""
     if not x > nodes[0]:
         return 0, 0.0, 0.0
     if x >= nodes[-1]:
         return len(nodes) - 2, 1.0, 0.0
     k = bisect.bisect_right(nodes, x) - 1
-    width = nodes[k + 1] - nodes[k]
-    t = (x - nodes[k]) / width
-    return k, t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t) / width
+    t = (x - nodes[k]) * inv_width[k]
+    return k, t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t) * inv_width[k]
 
 
 class ConformalMargin:
@@ -68,6 +67,8 @@ class ConformalMargin:
     def __init__(self, cal: Calibration) -> None:
         self.range_nodes, r_touch = _nodes(cal.range_edges_m)
         self.phi_nodes, p_touch = _nodes(cal.abs_phi_edges_rad)
+        self._inv_r = [1.0 / (b - a) for a, b in zip(self.range_nodes, self.range_nodes[1:])]
+        self._inv_p = [1.0 / (b - a) for a, b in zip(self.phi_nodes, self.phi_nodes[1:])]
 
         def node_values(q: tuple[tuple[float, ...], ...]) -> list[list[float]]:
             return [[max(q[i][j] for i in ri for j in pj) for pj in p_touch] for ri in r_touch]
@@ -76,17 +77,22 @@ class ConformalMargin:
         self._q_phi = node_values(cal.q_phi_rad)
 
     def at(self, L: float, phi: float) -> MarginValue:
-        """The margins and their gradients at the estimated state L [m], phi [rad]."""
-        i, sx, dsx = _segment(self.range_nodes, L)
-        y = -phi if phi < 0.0 else phi
-        j, sy, dsy = _segment(self.phi_nodes, y)
+        """The margins and their gradients at the estimated state L [m], phi [rad] (plain floats: it runs
+        in every filter call)."""
+        i, sx, dsx = _blend(self.range_nodes, self._inv_r, L)
         sign = -1.0 if phi < 0.0 else 1.0
-        out = []
-        for q in (self._q_L, self._q_phi):
-            a, b, c, d = q[i][j], q[i + 1][j], q[i][j + 1], q[i + 1][j + 1]  # (x, y) = (0, 0), (1, 0), (0, 1), (1, 1)
-            low, high = a + sx * (b - a), c + sx * (d - c)  # along L at the lower and the upper |phi| node
-            out += [low + sy * (high - low), dsx * ((b - a) + sy * ((d - c) - (b - a))), sign * dsy * (high - low)]
-        return MarginValue(*out)
+        j, sy, dsy = _blend(self.phi_nodes, self._inv_p, sign * phi)
+        dsy *= sign  # d|phi|/dphi
+        return MarginValue(*_interpolate(self._q_L, i, j, sx, dsx, sy, dsy),
+                           *_interpolate(self._q_phi, i, j, sx, dsx, sy, dsy))
+
+
+def _interpolate(q: list[list[float]], i: int, j: int, sx: float, dsx: float, sy: float,
+                 dsy: float) -> tuple[float, float, float]:
+    """(m, dm/dx, dm/dy) of the node values q between nodes (i, j) and (i + 1, j + 1) with blend weights sx, sy."""
+    a, b, c, d = q[i][j], q[i + 1][j], q[i][j + 1], q[i + 1][j + 1]  # (x, y) = (0, 0), (1, 0), (0, 1), (1, 1)
+    low, high = a + sx * (b - a), c + sx * (d - c)  # along x at the lower and the upper y node
+    return low + sy * (high - low), dsx * ((b - a) + sy * ((d - c) - (b - a))), dsy * (high - low)
 
 
 def load_margin(cfg: FovguardConfig, model: str | Path | None) -> ConformalMargin | None:
