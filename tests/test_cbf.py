@@ -225,17 +225,17 @@ def test_barrier_rows_with_conformal_margins_give_the_rate_of_change_of_h_along_
         h_dot = (np.array(CONFORMAL_SAFE.barriers(ahead.L, ahead.phi))
                  - np.array(CONFORMAL_SAFE.barriers(behind.L, behind.phi))) / (2 * dt)
         np.testing.assert_allclose(G @ u - b - gamma * np.asarray(h), h_dot, atol=1e-6)
-        m = MARGIN.at(state.L, state.phi)
-        steep += (abs(m.dmL_dL) > 0.05, abs(m.dmphi_dphi) > 0.05)
+        m_L, mL_L, mL_phi, m_phi, mphi_L, mphi_phi = MARGIN.at(state.L, state.phi)
+        steep += (abs(mL_L) > 0.05, abs(mphi_phi) > 0.05)
     assert np.all(steep > 30), steep  # the sample holds many states where each gradient matters
 
 
 def test_conformal_barriers_shrink_the_camera_set_by_the_margins_at_the_state():
     L, phi = 1.7, -0.3
-    m = MARGIN.at(L, phi)
-    psi = CFG.camera.psi_max_rad - math.atan2(CFG.cbf.leader_half_width_m, L) - m.m_phi
+    m_L, _, _, m_phi, _, _ = MARGIN.at(L, phi)
+    psi = CFG.camera.psi_max_rad - math.atan2(CFG.cbf.leader_half_width_m, L) - m_phi
     assert CONFORMAL_SAFE.barriers(L, phi) == pytest.approx(
-        (L - CFG.camera.depth_min_m - m.m_L, CFG.camera.depth_max_m - m.m_L - L, phi + psi, psi - phi))
+        (L - CFG.camera.depth_min_m - m_L, CFG.camera.depth_max_m - m_L - L, phi + psi, psi - phi))
 
 
 def test_conformal_filter_matches_the_independent_solver():

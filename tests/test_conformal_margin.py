@@ -2,6 +2,7 @@
 gradient it reports, flat around phi = 0."""
 
 import math
+from collections import namedtuple
 
 import numpy as np
 import pytest
@@ -13,6 +14,11 @@ from conftest import calibration_doc
 CAL = Calibration.model_validate(calibration_doc(seed=3))
 MARGIN = ConformalMargin(CAL)
 R, P = CAL.range_edges_m, CAL.abs_phi_edges_rad
+Named = namedtuple("Named", "m_L dmL_dL dmL_dphi m_phi dmphi_dL dmphi_dphi")  # the order of MarginValue
+
+
+def _at(L: float, phi: float) -> Named:
+    return Named(*MARGIN.at(L, phi))
 
 
 def _states(n: int, seed: int = 0) -> list[tuple[float, float]]:
@@ -25,7 +31,7 @@ def test_the_margin_is_never_below_the_quantile_of_the_bin_of_the_state():
     tight = 0
     for L, phi in _states(5000):
         i, j = CAL.cell(L, phi)
-        m = MARGIN.at(L, phi)
+        m = _at(L, phi)
         assert m.m_L >= CAL.q_L_m[i][j] - 1e-12 and m.m_phi >= CAL.q_phi_rad[i][j] - 1e-12
         tight += m.m_phi < CAL.q_phi_rad[i][j] + 1e-9
     assert tight > 500  # and equals it over a good part of the space, not only far above
@@ -36,14 +42,14 @@ def test_at_each_bin_centre_the_margin_is_that_bins_quantile():
         for j in range(len(P) - 1):
             L, phi = 0.5 * (R[i] + R[i + 1]), 0.5 * (P[j] + P[j + 1])
             for sign in (1.0, -1.0):
-                m = MARGIN.at(L, sign * phi)
+                m = _at(L, sign * phi)
                 assert m.m_L == pytest.approx(CAL.q_L_m[i][j]) and m.m_phi == pytest.approx(CAL.q_phi_rad[i][j])
 
 
 def test_the_gradient_is_the_finite_difference_of_the_margin():
     eps = 1e-7
     for L, phi in _states(2000, seed=1):
-        m = MARGIN.at(L, phi)
+        m = _at(L, phi)
         dL = [(a - b) / (2 * eps) for a, b in zip(MARGIN.at(L + eps, phi), MARGIN.at(L - eps, phi))]
         dp = [(a - b) / (2 * eps) for a, b in zip(MARGIN.at(L, phi + eps), MARGIN.at(L, phi - eps))]
         np.testing.assert_allclose([m.dmL_dL, m.dmphi_dL], [dL[0], dL[3]], atol=2e-5)
@@ -63,12 +69,12 @@ def test_value_and_gradient_are_continuous_across_every_node_and_phi_zero():
         for L in (0.7, 1.3, 2.9, 5.0):
             a, b = MARGIN.at(L, y - eps), MARGIN.at(L, y + eps)
             np.testing.assert_allclose(a, b, atol=1e-6)
-    assert MARGIN.at(1.5, 0.0).dmphi_dphi == 0.0 and MARGIN.at(1.5, 0.1).dmphi_dphi == 0.0
+    assert _at(1.5, 0.0).dmphi_dphi == 0.0 and _at(1.5, 0.1).dmphi_dphi == 0.0
 
 
 def test_the_margin_is_even_in_phi():
     for L, phi in _states(200, seed=2):
-        a, b = MARGIN.at(L, phi), MARGIN.at(L, -phi)
+        a, b = _at(L, phi), _at(L, -phi)
         assert (a.m_L, a.dmL_dL, a.m_phi, a.dmphi_dL) == (b.m_L, b.dmL_dL, b.m_phi, b.dmphi_dL)
         assert (a.dmL_dphi, a.dmphi_dphi) == (-b.dmL_dphi, -b.dmphi_dphi)
 

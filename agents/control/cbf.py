@@ -85,10 +85,9 @@ class SafeSet:
         psi = self.psi - math.atan2(self.r, L)
         if self.margin is None:
             return fov_barriers(L, phi, self.L_min, self.L_max, psi), (1.0, 0.0, -1.0, 0.0, k, 1.0, k, -1.0)
-        m = self.margin.at(L, phi)
-        h = fov_barriers(L, phi, self.L_min + m.m_L, self.L_max - m.m_L, psi - m.m_phi)
-        return h, (1.0 - m.dmL_dL, -m.dmL_dphi, -1.0 - m.dmL_dL, -m.dmL_dphi,
-                   k - m.dmphi_dL, 1.0 - m.dmphi_dphi, k - m.dmphi_dL, -1.0 - m.dmphi_dphi)
+        m_L, mL_L, mL_phi, m_phi, mphi_L, mphi_phi = self.margin.at(L, phi)
+        h = fov_barriers(L, phi, self.L_min + m_L, self.L_max - m_L, psi - m_phi)
+        return h, (1.0 - mL_L, -mL_phi, -1.0 - mL_L, -mL_phi, k - mphi_L, 1.0 - mphi_phi, k - mphi_L, -1.0 - mphi_phi)
 
     def width_gain(self, L: float) -> float:
         """k = d/dL of the bearing bound psi - atan(r / L): r / (L^2 + r^2) [rad/m]."""

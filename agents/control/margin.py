@@ -19,21 +19,13 @@ from __future__ import annotations
 
 import bisect
 from pathlib import Path
-from typing import NamedTuple
 
 from common.calibration import Calibration, load_checked
 from common.config import FovguardConfig
 
-
-class MarginValue(NamedTuple):
-    """m_L [m] and m_phi [rad] at a state, with their partial derivatives by L [1/m] and phi [1/rad]."""
-
-    m_L: float
-    dmL_dL: float
-    dmL_dphi: float
-    m_phi: float
-    dmphi_dL: float
-    dmphi_dphi: float
+# (m_L [m], dm_L/dL [1], dm_L/dphi [m/rad], m_phi [rad], dm_phi/dL [rad/m], dm_phi/dphi [1]) at a state: a plain
+# tuple, since building a NamedTuple would cost as much as the rest of the call.
+MarginValue = tuple[float, float, float, float, float, float]
 
 
 def _nodes(edges: tuple[float, ...]) -> tuple[list[float], list[tuple[int, ...]]]:
@@ -77,14 +69,13 @@ class ConformalMargin:
         self._q_phi = node_values(cal.q_phi_rad)
 
     def at(self, L: float, phi: float) -> MarginValue:
-        """The margins and their gradients at the estimated state L [m], phi [rad] (plain floats: it runs
-        in every filter call)."""
+        """(m_L, dm_L/dL, dm_L/dphi, m_phi, dm_phi/dL, dm_phi/dphi) at the estimated state L [m], phi [rad]
+        (MarginValue; plain floats: it runs in every filter call)."""
         i, sx, dsx = _blend(self.range_nodes, self._inv_r, L)
         sign = -1.0 if phi < 0.0 else 1.0
         j, sy, dsy = _blend(self.phi_nodes, self._inv_p, sign * phi)
         dsy *= sign  # d|phi|/dphi
-        return MarginValue(*_interpolate(self._q_L, i, j, sx, dsx, sy, dsy),
-                           *_interpolate(self._q_phi, i, j, sx, dsx, sy, dsy))
+        return _interpolate(self._q_L, i, j, sx, dsx, sy, dsy) + _interpolate(self._q_phi, i, j, sx, dsx, sy, dsy)
 
 
 def _interpolate(q: list[list[float]], i: int, j: int, sx: float, dsx: float, sy: float,
