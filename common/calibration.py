@@ -64,7 +64,7 @@ def bin_of(edges: tuple[float, ...], x: float) -> int:
     return min(max(bisect.bisect_right(edges, x) - 1, 0), len(edges) - 2)
 
 
-def settings_from_config(cfg: FovguardConfig) -> dict[str, float]:
+def calibration_settings(cfg: FovguardConfig) -> dict[str, float]:
     """The settings besides the model that the scores depend on: the temporal filter gain and the camera."""
     cam = cfg.camera
     return {"estimator.k_f": cfg.estimator.k_f, "camera.hfov_rad": cam.hfov_rad, "camera.depth_min_m": cam.depth_min_m,
@@ -145,7 +145,7 @@ class Calibration(_Strict):
 
     def check_settings(self, cfg: FovguardConfig) -> None:
         """CalibrationError naming the first setting the scores depend on that differs in cfg."""
-        now = settings_from_config(cfg)
+        now = calibration_settings(cfg)
         for key, value in self.settings.items():
             if key in now and not math.isclose(value, now[key], rel_tol=1e-9, abs_tol=1e-12):
                 raise CalibrationError(f"calibration was made with {key}={value!r}, this run uses {now[key]!r}")

@@ -27,9 +27,9 @@ from common.calibration import (
     CalibrationError,
     DataSource,
     bin_of,
+    calibration_settings,
     default_edges,
     file_sha256,
-    settings_from_config,
 )
 from common.config import FovguardConfig
 from deploy.drive import DriveSpec, drive
@@ -156,7 +156,7 @@ def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames
     mlp_q = {g: conformal_quantile(sc["err_mlp"][(in_group == g) & has_mlp], alpha) for g in ids}
     return Calibration(
         format=FORMAT, model=str(model), model_sha256=file_sha256(model), alpha=alpha, min_scores=min_scores,
-        settings=settings_from_config(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
+        settings=calibration_settings(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
         n=tuple(map(tuple, counts)), group=tuple(map(tuple, group)),
         q_phi_rad=grid({g: conformal_quantile(sc["err_phi"][in_group == g], alpha) for g in ids}),
         q_L_m=grid({g: conformal_quantile(sc["err_L"][in_group == g], alpha) for g in ids}),

@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from common.calibration import FORMAT, default_edges, settings_from_config
+from common.calibration import FORMAT, calibration_settings, default_edges
 from common.config import FovguardConfig
 from deploy.processes import free_port
 
@@ -47,7 +47,7 @@ def calibration_doc(seed: int = 0, sha256: str = "ab" * 32, cfg: FovguardConfig 
     grid = lambda f: [[f(i, j) for j in range(cols)] for i in range(rows)]  # noqa: E731
     return {
         "format": FORMAT, "model": "m.pt", "model_sha256": sha256, "alpha": 0.05, "min_scores": 50,
-        "settings": settings_from_config(cfg), "range_edges_m": list(r_edges), "abs_phi_edges_rad": list(p_edges),
+        "settings": calibration_settings(cfg), "range_edges_m": list(r_edges), "abs_phi_edges_rad": list(p_edges),
         "n": grid(lambda i, j: 300), "group": grid(lambda i, j: i * cols + j),
         "q_phi_rad": grid(lambda i, j: float(rng.uniform(0.01, 0.12))),
         "q_L_m": grid(lambda i, j: float(rng.uniform(0.02, 0.5))),

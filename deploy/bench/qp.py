@@ -23,7 +23,7 @@ import numpy as np
 from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows, exact_qp, qp_rows
 from agents.control.formation import FormationController
 from agents.control.margin import ConformalMargin
-from common.calibration import FORMAT, Calibration, DataSource, default_edges, load_calibration, settings_from_config
+from common.calibration import FORMAT, Calibration, DataSource, calibration_settings, default_edges, load_calibration
 from common.config import FovguardConfig, load_config
 
 BLOCK = 50
@@ -43,7 +43,7 @@ def example_calibration(cfg: FovguardConfig) -> Calibration:
     grid = lambda f: tuple(tuple(f(i, j) for j in range(shape[1])) for i in range(shape[0]))  # noqa: E731
     return Calibration(
         format=FORMAT, model="example", model_sha256="0" * 64, alpha=0.05, min_scores=1,
-        settings=settings_from_config(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
+        settings=calibration_settings(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
         n=grid(lambda i, j: 100), group=grid(lambda i, j: i * shape[1] + j),
         q_phi_rad=grid(lambda i, j: 0.03 + 0.01 * i + 0.04 * j), q_L_m=grid(lambda i, j: 0.05 * 2 ** i),
         mlp_n=grid(lambda i, j: 100), mlp_q_phi_rad=grid(lambda i, j: 0.1), data=(DataSource(
