@@ -79,8 +79,9 @@ class SafeSet:
         return self.barriers_and_slopes(L, phi)[0]
 
     def barriers_and_slopes(self, L: float, phi: float) -> tuple[tuple[float, float, float, float], tuple]:
-        """(h1..h4, their slopes (dh1/dL, dh1/dphi, ..., dh4/dL, dh4/dphi)) [1, 1/m, rad/m, 1]; with the
-        half-width gain k = width_gain(L) and no conformal margin the slopes are (1, 0, -1, 0, k, 1, k, -1)."""
+        """(h1..h4, their slopes (dh1/dL, dh1/dphi, ..., dh4/dL, dh4/dphi)): [1] and [m/rad] for h1, h2 (metres),
+        [rad/m] and [1] for h3, h4 (radians). With the half-width gain k = width_gain(L) and no conformal
+        margin the slopes are (1, 0, -1, 0, k, 1, k, -1)."""
         k = self.width_gain(L)
         psi = self.psi - math.atan2(self.r, L)
         if self.margin is None:

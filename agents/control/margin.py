@@ -3,16 +3,17 @@
 A calibration (common/calibration.py) gives one quantile per bin of (L, |phi|). The filter needs
 margins m_L(L, phi) [m] and m_phi(L, phi) [rad] that are differentiable (their gradient enters the
 barrier rows), so each axis gets nodes at its bin centres and its inner bin edges, and the margin
-is the tensor-product smoothstep blend of the node values,
+is the tensor-product smoothstep blend of the 2 x 2 node values q around (x, y) = (L, |phi|),
 
-    s(t) = t^2 (3 - 2 t),   m(x, y) = sum over the 2 x 2 nodes around (x, y) of weights s or 1 - s,
+    s(t) = t^2 (3 - 2 t),   m = (1 - s_y) ((1 - s_x) q00 + s_x q10) + s_y ((1 - s_x) q01 + s_x q11),
 
-with x = L and y = |phi|. A centre node carries its bin's quantile, an edge node the largest
-quantile of the bins it touches, so the margin is never below the quantile of the bin the estimate
-lies in (the per-bin guarantee carries over) and is exactly that quantile at each bin's centre.
-s'(0) = s'(1) = 0 makes the margin C1 with a zero gradient at every node; below the first and
-above the last node it is constant. The first |phi| node is the centre of the centre bin (> 0), so
-the margin is flat around phi = 0 and |phi| costs no smoothness.
+t in [0, 1] the position between the lower and the upper node on each axis. A centre node carries
+its bin's quantile, an edge node the largest quantile of the bins it touches, so the margin is
+never below the quantile of the bin the estimate lies in (the per-bin guarantee carries over) and
+is exactly that quantile at each bin's centre. s'(0) = s'(1) = 0 makes the margin C1 with a zero
+gradient at every node; below the first and above the last node it is constant. The first |phi|
+node is the centre of the centre bin (> 0), so the margin is flat around phi = 0 and |phi| costs
+no smoothness.
 """
 
 from __future__ import annotations
