@@ -1,8 +1,8 @@
 """Conformal calibration of the learned estimator: the scores, the bins, the quantiles (`fovguard calibrate`).
 
 Drives are rendered as in deploy/drive.py (the leader on the world's route, the follower placed at a
-slowly varying pair state, here sweeping L over 0.7-7.5 m and phi over +-0.5 rad so that every bin
-is visited), and the learned estimator runs on every frame as on a robot. A frame gives a score when
+slowly varying pair state, here sweeping log L over 0.7-7.5 m and phi over +-0.5 rad so that every
+bin is visited), and the learned estimator runs on every frame as on a robot. A frame gives a score when
 the filter would consume its estimate: the temporally filtered L~, phi~ exist and the leader was
 measured within controller.hold_lost_s. Scores are |phi~ - phi| [rad] and |L~ - L| [m] against the
 ground truth the drive placed the robots at, binned by the estimated (L~, |phi~|) (common/calibration);
@@ -34,9 +34,9 @@ from common.calibration import (
 from common.config import FovguardConfig
 from deploy.drive import DriveSpec, drive
 
-CALIBRATION_L_RANGE_M = (0.7, 7.5)  # the drives' range sweep [m]: every range bin
-CALIBRATION_PHI_AMP_RAD = 0.5  # the drives' bearing sweep [rad]: up to the FOV edge (psi_max 0.52)
-CALIBRATION_PERIOD_S = 30.0  # slow enough that range changes at most 0.36 m/s, near a formation's rates
+CALIBRATION_L_RANGE_M = (0.7, 7.5)  # the drives' range sweep [m], geometric: about as long in each range bin
+CALIBRATION_PHI_AMP_RAD = 0.5  # the drives' bearing sweep [rad], no envelope: a third of the time near the edge
+CALIBRATION_PERIOD_S = 30.0  # range changes by at most a quarter of L per second, bearing by 0.14 rad/s
 
 
 def conformal_rank(n: int, alpha: float) -> int:
@@ -130,8 +130,9 @@ def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames
             with World(env, cfg, 2, seed=seed) as world:
                 for s in seeds:
                     est.reset()
-                    spec = DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M,
-                                     phi_amp_rad=CALIBRATION_PHI_AMP_RAD, period_s=CALIBRATION_PERIOD_S, seed=s)
+                    spec = DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M, L_geometric=True,
+                                     phi_amp_rad=CALIBRATION_PHI_AMP_RAD, phi_envelope=0.0,
+                                     period_s=CALIBRATION_PERIOD_S, seed=s)
                     parts.append(drive_scores(drive(world, est.estimate, spec, cfg, progress), cfg))
                     n_env += len(parts[-1]["L"])
             sources.append(DataSource(env=env, seeds=seeds, frames_per_drive=frames, scores=n_env))

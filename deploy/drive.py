@@ -35,6 +35,8 @@ class DriveSpec:
     leader_speed_mps: float = 0.3
     seed: int = 0
     leave_view: tuple[int, int] | None = None  # frames [a, b) with the leader pushed out of the FOV
+    phi_envelope: float = 0.31  # frequency of the slow envelope on phi, relative to L's [1]; 0: none
+    L_geometric: bool = False  # L sweeps log(L) sinusoidally (as long in each octave) instead of L
 
 
 def drive_states(spec: DriveSpec) -> list[PairState]:
@@ -44,9 +46,12 @@ def drive_states(spec: DriveSpec) -> list[PairState]:
     t = np.arange(spec.n_frames) * spec.dt_s
     w = 2 * math.pi / spec.period_s
     lo, hi = spec.L_range_m
-    L = lo + (hi - lo) * 0.5 * (1 + np.sin(w * t + a))
+    if spec.L_geometric:
+        L = lo * (hi / lo) ** (0.5 * (1 + np.sin(w * t + a)))
+    else:
+        L = lo + (hi - lo) * 0.5 * (1 + np.sin(w * t + a))
     alpha = spec.alpha_amp_rad * np.sin(0.7 * w * t + b)
-    phi = spec.phi_amp_rad * np.sin(1.3 * w * t + c) * np.cos(0.31 * w * t)
+    phi = spec.phi_amp_rad * np.sin(1.3 * w * t + c) * np.cos(spec.phi_envelope * w * t)
     if spec.leave_view is not None:
         i0, i1 = spec.leave_view
         n = max(i1 - i0, 1)
