@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from agents.perception.mlp import BearingMLP
 from agents.perception.model_io import save_model, settings_from_config
@@ -61,7 +62,9 @@ def test_scores_are_taken_where_the_filter_would_use_the_estimate():
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    """An untrained model file for the default config (its MLP reads random classes)."""
+    """An untrained model file for the default config (its MLP reads random classes; seeded: with this seed
+    the 90-frame drive gives a score on nearly every frame)."""
+    torch.manual_seed(2)
     path = tmp_path_factory.mktemp("model") / "m.pt"
     save_model(path, BearingMLP(88, 22), settings_from_config(CFG), {"note": "untrained"})
     return path
