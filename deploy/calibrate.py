@@ -107,38 +107,59 @@ def drive_scores(r: dict, cfg: FovguardConfig) -> dict[str, np.ndarray]:
             "err_phi": np.abs(r["phi_f"] - r["phi"])[use], "err_mlp": np.abs(r["phi_raw"] - r["phi"])[use]}
 
 
-def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames: int, alpha: float,
-              min_scores: int, cfg: FovguardConfig, progress: bool = True) -> Calibration:
-    """Render `drives` drives of `frames` frames in each world (seeds seed .. seed + drives - 1), score the
-    learned estimator of `model` on them and return the calibration (nothing is written)."""
+def check_alpha(alpha: float, min_scores: int) -> None:
+    """CalibrationError unless alpha is in (0, 1) and min_scores gives every bin a finite quantile."""
     if not 0.0 < alpha < 1.0:
         raise CalibrationError(f"alpha must be in (0, 1), got {alpha}")
     if min_scores < fewest_scores(alpha):
         raise CalibrationError(f"the minimum scores per bin must be at least {fewest_scores(alpha)} for alpha "
                                f"{alpha:g}: fewer give no finite quantile")
+
+
+def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], frames: int, cfg: FovguardConfig,
+                  progress: bool = True) -> dict[str, dict[str, np.ndarray]]:
+    """Each world's scores (drive_scores of its drives with `seeds`, `frames` frames each, concatenated) of the
+    learned estimator of `model`, rendered with cfg's camera."""
     from agents.perception.estimator import LearnedEstimator  # torch: only for this command
 
     est = LearnedEstimator(model, cfg)  # a bad model is refused before pybullet prints its banner
     from sim.world import World
 
-    seeds = tuple(range(seed, seed + drives))
-    parts: list[dict[str, np.ndarray]] = []
-    sources = []
+    out = {}
     try:
         for env in envs:
-            n_env = 0
-            with World(env, cfg, 2, seed=seed) as world:
+            parts = []
+            with World(env, cfg, 2, seed=seeds[0]) as world:
                 for s in seeds:
                     est.reset()
                     spec = DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M, L_geometric=True,
                                      phi_amp_rad=CALIBRATION_PHI_AMP_RAD, phi_envelope=0.0,
                                      period_s=CALIBRATION_PERIOD_S, seed=s)
                     parts.append(drive_scores(drive(world, est.estimate, spec, cfg, progress), cfg))
-                    n_env += len(parts[-1]["L"])
-            sources.append(DataSource(env=env, seeds=seeds, frames_per_drive=frames, scores=n_env))
+            out[env] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     finally:
         est.close()
-    sc = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return out
+
+
+def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames: int, alpha: float,
+              min_scores: int, cfg: FovguardConfig, progress: bool = True) -> Calibration:
+    """Render `drives` drives of `frames` frames in each world (seeds seed .. seed + drives - 1), score the
+    learned estimator of `model` on them and return the calibration (nothing is written)."""
+    check_alpha(alpha, min_scores)
+    seeds = tuple(range(seed, seed + drives))
+    scores = render_scores(model, envs, seeds, frames, cfg, progress)
+    return calibration_from_scores(model, scores, seeds, frames, alpha, min_scores, cfg)
+
+
+def calibration_from_scores(model: str | Path, scores: dict[str, dict[str, np.ndarray]], seeds: tuple[int, ...],
+                            frames: int, alpha: float, min_scores: int, cfg: FovguardConfig) -> Calibration:
+    """The calibration at miscoverage alpha of render_scores' scores (drives with `seeds`, `frames` frames each),
+    pooled over their worlds: one rendering serves several alphas."""
+    check_alpha(alpha, min_scores)
+    sources = [DataSource(env=env, seeds=seeds, frames_per_drive=frames, scores=len(sc["L"]))
+               for env, sc in scores.items()]
+    sc = {k: np.concatenate([part[k] for part in scores.values()]) for k in next(iter(scores.values()))}
     r_edges, p_edges = default_edges(cfg)
     rows, cols = len(r_edges) - 1, len(p_edges) - 1
     cell = np.array([bin_of(r_edges, L) * cols + bin_of(p_edges, abs(phi)) for L, phi in zip(sc["L"], sc["phi"])],

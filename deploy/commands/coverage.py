@@ -1,0 +1,67 @@
+"""`fovguard coverage`: each bin's empirical coverage of conformal calibrations on held-out rendered drives."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from common.calibration import CalibrationError, load_checked
+from common.config import load_config
+from deploy.cli import UsageError
+from deploy.errors import out_dir
+from sim.worlds import ENVS
+
+NAME = "coverage"
+HELP = ("render test drives (seeds the calibrations never used) and measure each bin's coverage of every "
+        "calibration given, per world: DIR/coverage.json and coverage.png")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="the model file the calibrations were made for")
+    p.add_argument("--calibration", action="append", required=True, metavar="PATH",
+                   help="calibration from `fovguard calibrate` (repeatable: each is judged on the same drives, "
+                   "side by side)")
+    p.add_argument("--env", action="append", choices=ENVS, default=None,
+                   help="world of the test drives (repeatable; default oval)")
+    p.add_argument("--drives", type=int, default=5, help="test drives per world")
+    p.add_argument("--frames", type=int, default=900, help="frames per drive (30 per second)")
+    p.add_argument("--seed", type=int, default=2000,
+                   help="test drives use seeds SEED .. SEED+DRIVES-1, refused where a calibration used them")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--config", help="TOML config the calibrations were made with (defaults when omitted)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.drives < 1 or args.frames < 2 or args.seed < 0:
+        raise UsageError("--drives must be >= 1, --frames >= 2 and --seed >= 0")
+    cfg = load_config(args.config)
+    envs = list(dict.fromkeys(args.env or ["oval"]))
+    seeds = tuple(range(args.seed, args.seed + args.drives))
+    cals = {path: load_checked(path, cfg, args.model) for path in dict.fromkeys(args.calibration)}
+    for path, cal in cals.items():
+        for env in envs:
+            try:
+                cal.check_disjoint(env, seeds)
+            except CalibrationError as err:
+                raise UsageError(f"{path}: {err}") from None
+    out = out_dir(args.out)
+    from deploy.calibrate import render_scores  # torch, pybullet: after the checks
+    from deploy.coverage import bin_coverage, coverage_lines, judge, plot_coverage
+
+    t0 = time.monotonic()
+    scores = render_scores(args.model, envs, seeds, args.frames, cfg)
+    panels = []
+    for path, cal in cals.items():
+        label = " + ".join(d.env for d in cal.data) + f", alpha {cal.alpha:g}"
+        for env in envs:
+            rows = bin_coverage(cal, scores[env])
+            panels.append({"calibration": path, "calibration_label": label, "alpha": cal.alpha, "env": env,
+                           "test_scores": int(len(scores[env]["L"])), **judge(rows, cal.alpha), "bins": rows})
+            print("\n".join(coverage_lines(path, env, cal, rows)))
+    plot_coverage(panels, out / "coverage.png")
+    doc = {"model": args.model, "test_drives": {"envs": envs, "seeds": list(seeds), "frames_per_drive": args.frames},
+           "wall_s": round(time.monotonic() - t0, 1), "panels": panels}
+    (out / "coverage.json").write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {out / 'coverage.json'}, {out / 'coverage.png'} ({doc['wall_s']:.0f} s)")
+    return 0
