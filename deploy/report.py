@@ -89,21 +89,27 @@ class Reporter:
             cmd += ["--model", str(self.model)]
         if self.calibration:
             cmd += ["--calibration", self.calibration]
-        done = d / "metrics.json"
-        if not (self.reuse and done.is_file() and json.loads(done.read_text()).get("completed")):
-            print(f"[report] {name}: {shlex.join(cmd[2:])}", flush=True)
-            r = subprocess.run(cmd, capture_output=True, text=True)
-            if r.returncode != 0 or not done.is_file():
-                tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["no output"]
-                raise RuntimeError(f"run {name} failed (exit {r.returncode}): {tail[0]}")
         self.log.append(shlex.join(["fovguard", *cmd[3:]]))
-        with np.load(d / "record.npz", allow_pickle=False) as z:
-            record = {k: z[k] for k in z.files}
-        self.runs[key] = Run(name, json.loads(done.read_text()), record)
+        self.runs[key] = launch_run(name, cmd, d, self.reuse)
         return self.runs[key]
 
     def compare(self, tag: str, env: str, robots: int) -> dict[str, Run]:
         return {c: self.launch(f"{tag}-{c}", env=env, robots=robots, controller=c) for c in ("cbf", "baseline")}
+
+
+def launch_run(name: str, cmd: list[str], d: Path, reuse: bool) -> Run:
+    """Run cmd, a `python -m deploy.cli launch ... --out d`, and read the run; with reuse a complete run
+    already in d is read instead. RuntimeError with the run's last line when it fails."""
+    done = d / "metrics.json"
+    if not (reuse and done.is_file() and json.loads(done.read_text()).get("completed")):
+        print(f"[report] {name}: {shlex.join(cmd[2:])}", flush=True)
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0 or not done.is_file():
+            tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["no output"]
+            raise RuntimeError(f"run {name} failed (exit {r.returncode}): {tail[0]}")
+    with np.load(d / "record.npz", allow_pickle=False) as z:
+        record = {k: z[k] for k in z.files}
+    return Run(name, json.loads(done.read_text()), record)
 
 
 def _toml(doc: dict, base: str | None) -> str:
@@ -288,6 +294,9 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     # 7: faults of the distributed runtime.
     md += faults_section(out, quick)
 
+    # 8: where fixed margins fail (long: not in --quick, which CI runs; `fovguard margins --quick` alone).
+    md += margins_section(out, model, quick, reuse, config)
+
     # Provenance.
     elapsed = time.monotonic() - t_start
     md += ["## Machine and command", "",
@@ -338,6 +347,18 @@ def faults_section(out: Path, quick: bool) -> list[str]:
                  "when it tracks again after that. A killed simulator is noticed by every robot after "
                  "runtime.peer_lost_s (5 s here, 3 s with --quick): they exit 1 with one line. Per-run records in "
                  "faults/runs/.", ""]
+
+
+def margins_section(out: Path, model: Path, quick: bool, reuse: bool, config: str | None) -> list[str]:
+    """Section 8: the margins experiment (deploy/margins.py) in out/margins; with --quick only the command."""
+    md = ["## 8. Where fixed margins fail (lockstep, learned estimator, 3 robots)", ""]
+    if quick:
+        return md + ["Not run with --quick (the small version alone takes minutes): "
+                     "`fovguard margins --out DIR --quick`; the full one: `fovguard margins --out DIR`.", ""]
+    from deploy.margins import margins_lines, run_experiment
+
+    doc = run_experiment(out / "margins", model, False, reuse, config)
+    return md + margins_lines(doc, "margins/margins.png") + [""]
 
 
 def _cores() -> int:

@@ -1,0 +1,36 @@
+"""`fovguard margins`: where fixed margins fail, and what conformal margins do there (a report section alone)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from common.config import load_config
+from deploy.errors import UsageError, out_dir
+
+NAME = "margins"
+HELP = ("search settings where no margin or the fixed margins let the true leader out of view, then run those "
+        "and the default one with no, fixed and conformal margins (lockstep, learned estimator): "
+        "DIR/margins.md, margins.json, margins.png")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output directory (runs/, configs/, calibrations/ inside)")
+    p.add_argument("--model", default="models/oval.pt", help="bearing MLP the runs and calibrations use")
+    p.add_argument("--quick", action="store_true", help="1 setting x 4 margins x 1 seed, short stages, no search")
+    p.add_argument("--reuse", action="store_true", help="reuse runs already complete in DIR/runs")
+    p.add_argument("--config", help="TOML overriding the defaults (the experiment sets the stages and the start)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not Path(args.model).is_file():
+        raise UsageError(f"model {args.model} not found: train one with `fovguard train` (make demo does)")
+    cfg = load_config(args.config)
+    from agents.perception.model_io import load_model, settings_from_config  # torch: after the cheap checks
+    from deploy.margins import run_experiment
+
+    load_model(args.model, settings_from_config(cfg))  # refused here, not by the first run
+    out = out_dir(args.out)
+    doc = run_experiment(out, Path(args.model), args.quick, args.reuse, args.config)
+    print(f"wrote {out / 'margins.md'}, {out / 'margins.json'}, {out / 'margins.png'} ({doc['wall_s'] / 60:.1f} min)")
+    return 0
