@@ -7,8 +7,13 @@ cmd_vel key and their state (v, omega, IMU theta, stamp, seq) for their own foll
 
 The leader's state reaches a follower through a LinkImpairment in the run's clock: a State
 stamped s enters the link at s and is usable once due at the frame's stamp (in lockstep, due
-strictly before the current tick, so what a step sees does not depend on thread timing). The
-core propagates theta_{i-1} over the state's age and stops the robot once it is stale.
+strictly before the current tick). The core propagates theta_{i-1} over the state's age and
+stops the robot once it is stale. In lockstep a follower steps on the frame of tick k only once
+the odometry of the last odometry tick <= k and its leader's state of the last one < k have
+arrived (both were sent before the simulator published tick k; other keys, other priorities,
+so they may come after the frame), waiting at most half runtime.lockstep_timeout_s (a step
+without them is counted, `late_inputs`): what a step sees does not depend on thread timing, and
+two runs of one configuration repeat exactly.
 
 Only the newest frame is processed; one that is replaced before it was processed is counted as
 skipped. Ground truth is read only by the explicit oracle estimator (--estimator oracle).
@@ -42,7 +47,7 @@ from common.config import ConfigError, FovguardConfig
 from common.geometry import PairState, Pose, pair_state
 from common.link import LinkImpairment
 from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth, new_incarnation
-from common.mission import OvalRoute
+from common.mission import OvalRoute, ticks_between
 from common.recording import Recorder
 from common.step import NAN4
 from common.unicycle import clip_command
@@ -103,12 +108,14 @@ class AgentNode:
         self._frame_stamp = -math.inf  # newest frame taken [s]
         self._input_at: float | None = None  # wall time of the last frame (follower) or odometry (leader)
         self._state_at: float | None = None  # wall time of the last leader state, from the first tick on
+        self._state_stamp = -math.inf  # the newest leader state's stamp admitted [s]
+        self._odom_every = ticks_between(cfg.runtime.odom_rate_hz, cfg.sim.dt_s)
         self.outcome: str | None = None  # why the robot gave up (None: the run ended, or a signal)
         self.rejected: Counter[str] = Counter()
         self._sim_gone = False  # the simulator's liveliness token was withdrawn
         bus.watch_alive("sim", self._on_sim_alive)
         self.count = {"frames": 0, "processed": 0, "skipped": 0, "odom": 0, "steps": 0, "late_truth": 0,
-                      "foreign": 0, "max_input_gap_ms": 0.0, "max_publish_ms": 0.0,
+                      "late_inputs": 0, "foreign": 0, "max_input_gap_ms": 0.0, "max_publish_ms": 0.0,
                       "max_clock_gap_ms": 0.0}
         self._compute_ms: list[float] = []  # frame received -> command published [ms]
         # of which the estimator's estimate() call and its parts [ms] (PerceptionEstimate.timings_ms)
@@ -192,6 +199,8 @@ class AgentNode:
             if not self._admit(m.stamp, "state"):
                 return
             self._state_at = time.monotonic()
+            self._state_stamp = max(self._state_stamp, m.stamp)
+            self._cv.notify_all()
         with self._link_lock:
             self.link.send(m, m.stamp)  # enters the link when it was valid: the run's clock
 
@@ -364,6 +373,27 @@ class AgentNode:
         """Whether an input waits to be stepped on; holds _cv."""
         return self._frame is not None or (self.leader is None and self._odom_new)
 
+    def _step_inputs_arrived(self, t: float) -> bool:
+        """Lockstep: whether the odometry and the leader's state a step on the frame stamped t [s]
+        reads have arrived (module docstring); holds _cv."""
+        dt, every = self.cfg.sim.dt_s, self._odom_every
+        k = round(t / dt)
+        own = (k // every) * every * dt
+        if self._odom is None or self._odom.stamp < own - 0.5 * dt:
+            return False
+        return k < 1 or self._state_stamp >= ((k - 1) // every) * every * dt - 0.5 * dt
+
+    def _await_step_inputs(self) -> None:
+        """Lockstep: wait (holding _cv) until the pending frame's inputs have arrived, at most half
+        runtime.lockstep_timeout_s; a newer frame replacing it is waited for instead."""
+        deadline = time.monotonic() + 0.5 * self.cfg.runtime.lockstep_timeout_s
+        while not self._step_inputs_arrived(self._frame[0].stamp):
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                self.count["late_inputs"] += 1
+                return
+            self._cv.wait(min(left, WAKE_S))
+
     def _ended(self) -> bool:
         """Whether the run is over for this robot: an uncontradicted 'done', or a peer lost for good
         (then `outcome` says which); holds _cv."""
@@ -392,6 +422,8 @@ class AgentNode:
                     self._cv.wait(WAKE_S)
                 if not self._pending() and self._ended():
                     break
+                if self.lockstep and self.leader is not None and self._frame is not None:
+                    self._await_step_inputs()
                 frame, self._frame = self._frame, None
                 odom, new_odom = self._odom, self._odom_new
                 self._odom_new = False

@@ -163,3 +163,9 @@ def start_poses(cfg: FovguardConfig, route: OvalRoute, n_robots: int) -> list[Po
     """initial_chain with the configured spacing, front-point offset and leader start."""
     sc = cfg.scenario
     return initial_chain(route, n_robots, sc.initial_spacing_m, cfg.controller.d_m, sc.leader_start_max_m)
+
+
+def ticks_between(rate_hz: float, dt: float) -> int:
+    """Ticks between publications at rate_hz with tick dt [s] (at least 1): a stream at rate_hz is
+    published on the ticks k with k % ticks_between(rate_hz, dt) == 0."""
+    return max(1, int(round(1.0 / (rate_hz * dt))))

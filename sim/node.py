@@ -36,6 +36,7 @@ from common.bus import Bus
 from common.config import FovguardConfig
 from common.geometry import Pose
 from common.messages import Camera, Clock, CmdVel, Odom, Stats, Truth, new_incarnation
+from common.mission import ticks_between
 from common.recording import Recorder
 from common.unicycle import clip_command, integrate_unicycle
 from sim.truth import pair_states
@@ -59,11 +60,6 @@ class SimResult:
 
 
 LEAVE_TIMEOUT_S = 5.0  # after 'done', the longest wait for the robots to leave before the session closes
-
-
-def every(rate_hz: float, dt: float) -> int:
-    """Ticks between publications at rate_hz with tick dt (at least 1)."""
-    return max(1, int(round(1.0 / (rate_hz * dt))))
 
 
 def percentiles(xs: list[float]) -> dict:
@@ -214,8 +210,8 @@ class SimNode:
         route = self.world.route
         self.rec.route(np.array([[p.x, p.y] for p in map(route.pose_at, np.linspace(0, route.length_m, 200))]))
         dt, n_ticks = self.dt, int(round(self.duration_s / self.dt))
-        odom_every = every(self.cfg.runtime.odom_rate_hz, dt)
-        cam_every = every(self.cfg.camera.rate_hz, dt)
+        odom_every = ticks_between(self.cfg.runtime.odom_rate_hz, dt)
+        cam_every = ticks_between(self.cfg.camera.rate_hz, dt)
         poses = self.world.poses()
         u_applied = np.zeros((self.n, 2))
         timeouts = stopped = 0

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from common.recording import verify
 
 SHORT = """
@@ -72,3 +74,22 @@ def test_launch_rejects_bad_input_with_one_line(tmp_path):
                           "--set", "link.drop_prob=2", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "drop_prob" in res.stderr and len(_errors(res.stderr)) == 1
+
+
+def test_lockstep_runs_repeat_exactly(tmp_path):
+    """Two lockstep runs of one configuration give the same record, step for step: a follower steps
+    on a frame only with the odometry of its tick and its leader's state of the tick before, however
+    late either arrives (both runs at once, so that they compete for the CPU)."""
+    from conftest import SHORT as MISSION
+
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(MISSION)
+    runs = [tmp_path / f"run{k}" for k in (0, 1)]
+    procs = [subprocess.Popen(launch_cmd(out, cfg, "cbf", 8.0, "--drop", "0.2"), stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for out in runs]
+    for p in procs:
+        out, _ = p.communicate(timeout=600)
+        assert p.returncode == 0, out[-2000:]
+    a, b = (np.load(out / "record.npz") for out in runs)
+    for key in ("t", "poses", "est", "u_nominal", "h", "active", "modified"):
+        assert np.array_equal(a[key], b[key], equal_nan=True), key
