@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import bisect
 import hashlib
-import json
 import math
 from pathlib import Path
 from typing import Literal
@@ -27,6 +26,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from common.config import ConfigError, FovguardConfig, validation_line
+from common.files import read_json
 
 FORMAT = "fovguard-calibration/1"
 EDGE_CLASSES = 2  # the |phi| bin "near the edge" is the outermost EDGE_CLASSES bearing classes
@@ -164,18 +164,7 @@ class Calibration(_Strict):
 def load_calibration(path: str | Path) -> Calibration:
     """Read and validate a calibration file; CalibrationError (one line naming it) when it is not one."""
     p = Path(path)
-    if p.is_dir():
-        raise CalibrationError(f"calibration file {p} is a directory")
-    try:
-        doc = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise CalibrationError(f"calibration file not found: {p} (make one with `fovguard calibrate`)") from None
-    except UnicodeDecodeError:
-        raise CalibrationError(f"calibration file {p} is not JSON: not UTF-8 text") from None
-    except json.JSONDecodeError as err:
-        raise CalibrationError(f"calibration file {p} is not JSON: {err}") from None
-    except OSError as err:
-        raise CalibrationError(f"calibration file {p} cannot be read: {err.strerror or err}") from None
+    doc = read_json(p, "calibration file", CalibrationError, " (make one with `fovguard calibrate`)")
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise CalibrationError(f"calibration file {p} is not a {FORMAT} file (format {got!r:.40})")

@@ -15,6 +15,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from common.files import read_text
+
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/"
                        r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})([?#].*)?$")
 MlpPrecision = Literal["fp32", "int8", "int4"]  # the bearing MLP's weights at inference (agents/perception/bearing.py)
@@ -371,16 +373,9 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
     data: dict = {}
     if path is not None:
         p = Path(path)
+        text = read_text(p, "config file", ConfigError, "valid TOML")
         try:
-            data = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file not found: {p}") from None
-        except IsADirectoryError:
-            raise ConfigError(f"config file {p} is a directory") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"config file {p} is not valid TOML: not UTF-8 text") from None
-        except OSError as err:
-            raise ConfigError(f"config file {p} cannot be read: {err.strerror or err}") from None
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
     for dotted, value in (overrides or {}).items():

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.files import read_json
+
 FORMAT = 1
 SPLITS = ("train", "test")
 _FIELDS = ("phi", "L", "alpha")
@@ -68,14 +70,7 @@ def read_meta(path: str | Path) -> dict:
         raise FileNotFoundError(f"no dataset at {path}: it is not a directory")
     if not p.is_file():
         raise FileNotFoundError(f"no dataset at {path}: {p} is missing (make one with `fovguard dataset`)")
-    try:
-        meta = json.loads(p.read_text())
-    except UnicodeDecodeError:
-        raise ValueError(f"{p} is not JSON: not UTF-8 text") from None
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{p} is not JSON: {err}") from None
-    except OSError as err:
-        raise ValueError(f"{p} cannot be read: {err.strerror or err}") from None
+    meta = read_json(p, "", ValueError)
     if not isinstance(meta, dict):
         raise ValueError(f"{p} is not a JSON object")
     if meta.get("format") != FORMAT:

@@ -44,6 +44,25 @@ def add_calibration_argument(p: argparse.ArgumentParser) -> None:
                    "quantiles (cbf.margin = conformal), refused unless made for the model in use")
 
 
+def add_experiment_arguments(p: argparse.ArgumentParser, out_help: str, quick_help: str, sets: str) -> None:
+    """The options of a command that runs lockstep experiments into a directory (report, margins):
+    --out, --model, --quick, --reuse and --config (`sets`: what the experiment itself sets)."""
+    p.add_argument("--out", required=True, help=out_help)
+    p.add_argument("--model", default="models/oval.pt", help="bearing MLP trained on the oval track")
+    p.add_argument("--quick", action="store_true", help=quick_help)
+    p.add_argument("--reuse", action="store_true", help="reuse runs already complete in DIR/runs")
+    p.add_argument("--config", help=f"TOML overriding the defaults (the experiment sets {sets})")
+
+
+def add_drive_arguments(p: argparse.ArgumentParser, envs: tuple[str, ...], env_help: str, drives: int, seed: int,
+                        seed_rule: str) -> None:
+    """The rendered drives of calibrate and coverage: --env (repeatable), --drives, --frames, --seed."""
+    p.add_argument("--env", action="append", choices=envs, default=None, help=f"{env_help} (repeatable; default oval)")
+    p.add_argument("--drives", type=int, default=drives, help="drives per world")
+    p.add_argument("--frames", type=int, default=900, help="frames per drive (30 per second)")
+    p.add_argument("--seed", type=int, default=seed, help=f"drives use seeds SEED .. SEED+DRIVES-1 ({seed_rule})")
+
+
 def calibration_overrides(path: str | None) -> dict:
     """The config overrides of --calibration PATH (none without it)."""
     return {"cbf.margin": "conformal", "cbf.calibration": path} if path else {}

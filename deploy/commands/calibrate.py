@@ -7,6 +7,7 @@ import argparse
 from common.config import load_config
 from deploy.cli import UsageError
 from deploy.errors import out_file
+from deploy.run_config import add_drive_arguments
 from sim.worlds import ENVS
 
 NAME = "calibrate"
@@ -16,12 +17,8 @@ HELP = ("conformal safety margins for a model: render drives with ground truth, 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="model file from `fovguard train`")
-    p.add_argument("--env", action="append", choices=ENVS, default=None,
-                   help="world to drive in (repeatable: the scores of all are pooled; default oval)")
-    p.add_argument("--drives", type=int, default=10, help="drives per world")
-    p.add_argument("--frames", type=int, default=900, help="frames per drive (30 per second)")
-    p.add_argument("--seed", type=int, default=1000,
-                   help="drives use seeds SEED .. SEED+DRIVES-1 (test drives must use others)")
+    add_drive_arguments(p, ENVS, "world to drive in (the scores of all are pooled)", 10, 1000,
+                        "test drives must use others")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage: each bin covers 1 - alpha of its errors")
     p.add_argument("--min-scores", type=int, default=50, help="a bin with fewer scores is pooled with a neighbour")
     p.add_argument("--out", required=True, help="calibration file to write, e.g. models/oval.cal.json")

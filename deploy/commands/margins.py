@@ -7,6 +7,7 @@ from pathlib import Path
 
 from common.config import load_config
 from deploy.errors import UsageError, out_dir
+from deploy.run_config import add_experiment_arguments
 
 NAME = "margins"
 HELP = ("search settings where no margin or the fixed margins let the true leader out of view, then run those "
@@ -15,11 +16,8 @@ HELP = ("search settings where no margin or the fixed margins let the true leade
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output directory (runs/, configs/, calibrations/ inside)")
-    p.add_argument("--model", default="models/oval.pt", help="bearing MLP the runs and calibrations use")
-    p.add_argument("--quick", action="store_true", help="1 setting x 4 margins x 1 seed, short stages, no search")
-    p.add_argument("--reuse", action="store_true", help="reuse runs already complete in DIR/runs")
-    p.add_argument("--config", help="TOML overriding the defaults (the experiment sets the stages and the start)")
+    add_experiment_arguments(p, "output directory (runs/, configs/, calibrations/ inside)",
+                             "1 setting x 4 margins x 1 seed, short stages, no search", "the stages and the start")
 
 
 def run(args: argparse.Namespace) -> int:

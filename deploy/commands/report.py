@@ -8,18 +8,14 @@ from pathlib import Path
 from common.calibration import load_checked
 from common.config import load_config
 from deploy.errors import out_dir
-from deploy.run_config import add_calibration_argument
+from deploy.run_config import add_calibration_argument, add_experiment_arguments
 
 NAME = "report"
 HELP = "run the paper's experiments through `fovguard launch` (lockstep) and write DIR/report.md with figures"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--model", default="models/oval.pt", help="bearing MLP trained on the oval track")
-    p.add_argument("--quick", action="store_true", help="short stages and reduced grids (for CI)")
-    p.add_argument("--reuse", action="store_true", help="reuse runs already complete in DIR/runs")
-    p.add_argument("--config", help="TOML overriding the defaults (the report sets the stage lengths)")
+    add_experiment_arguments(p, "output directory", "short stages and reduced grids (for CI)", "the stage lengths")
     add_calibration_argument(p)
 
 
