@@ -92,3 +92,17 @@ class BearingClasses:
             out[soft, : self.n] = w / w.sum(1, keepdims=True)
             out[soft, self.n] = 0.0
         return out
+
+    def bearing(self, p: np.ndarray) -> np.ndarray:
+        """Bearing [rad] read from class probabilities p (B, n_outputs): the probability-weighted
+        mean of the centres of the most probable class and its in-view neighbours, NaN where
+        not_in_view is the most probable. Training on soft_targets teaches the network a bump
+        around the true phi, so the neighbours' shares place phi inside the interval."""
+        p = np.asarray(p, np.float64)
+        k = p.argmax(1)
+        near = k[:, None] + np.array([-1, 0, 1])
+        j = np.clip(near, 0, self.n - 1)
+        w = np.take_along_axis(p, j, 1) * (near == j)  # a neighbour beyond the FOV's edge counts 0
+        total = w.sum(1)
+        phi = (w * self.centres()[j]).sum(1) / np.where(total > 0.0, total, 1.0)
+        return np.where(k == self.not_in_view, math.nan, phi)

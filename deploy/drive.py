@@ -125,7 +125,7 @@ def plot_drive(r: dict, cfg: FovguardConfig, title: str, path: str) -> None:
     fig, ax = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     psi = math.degrees(cfg.camera.psi_max_rad)
     ax[0].plot(r["t"], np.degrees(r["phi"]), "k-", lw=1.5, label="true")
-    ax[0].plot(r["t"], np.degrees(r["phi_raw"]), ".", ms=2.5, color="tab:orange", label="raw (MLP class centre)")
+    ax[0].plot(r["t"], np.degrees(r["phi_raw"]), ".", ms=2.5, color="tab:orange", label="raw (MLP)")
     ax[0].plot(r["t"], np.degrees(r["phi_f"]), "-", lw=1.0, color="tab:blue",
                label=f"filtered (K_f = {cfg.estimator.k_f})")
     for s in (-psi, psi):

@@ -3,11 +3,13 @@
 accuracy      exact class over all images (the not-in-view class included)
 within_one    predicted class within one interval of the true one; a not-in-view image only
               counts when predicted not-in-view, and vice versa
-mae_deg       mean |class centre of the prediction - true phi| [deg] over images whose leader
-              is in view and predicted in view (the rest is scored by the not-in-view metrics)
+mae_deg       mean |bearing read - true phi| [deg] over images whose leader is in view and
+              predicted in view (the rest is scored by the not-in-view metrics); the bearing read
+              is what the robot uses (common.labels.BearingClasses.bearing), or the class centre
+              for a classifier without probabilities
 not_in_view_precision / not_in_view_recall   of the not-in-view class
-mae_floor_deg what a perfect classifier would score (|true class centre - phi|): the
-              quantisation floor of a 21-interval classifier
+mae_floor_deg what a perfect classifier read by class centres would score (|true class
+              centre - phi|): the quantisation floor of a 21-interval argmax
 accuracy_by_distance  exact-class accuracy of the in-view images by distance band, "lo-hi" [m]
 mae_by_distance_deg   mae_deg by the same bands (in view and predicted in view; a band with
               no such image is left out)
@@ -52,27 +54,28 @@ def accuracy_by_distance(classes: BearingClasses, labels: np.ndarray, pred: np.n
 
 
 def mae_by_distance(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: np.ndarray,
-                    L: np.ndarray) -> dict:
-    """{"lo-hi": bearing MAE [deg]} over images in view and predicted in view with L [m] in the
-    band (distance_bands); a band without such images is left out."""
+                    phi_read: np.ndarray, L: np.ndarray) -> dict:
+    """{"lo-hi": mean |phi_read - phi| [deg]} over images in view and predicted in view with L [m]
+    in the band (distance_bands); a band without such images is left out."""
     labels, pred = np.asarray(labels, np.int64), np.asarray(pred, np.int64)
     both = (labels != classes.not_in_view) & (pred != classes.not_in_view)
-    err = np.full(len(labels), np.nan)
-    err[both] = np.abs(class_phi(classes, pred[both]) - np.asarray(phi)[both])
+    err = np.abs(np.asarray(phi_read, np.float64) - np.asarray(phi, np.float64))
     return {band: float(np.degrees(err[m].mean()))
             for band, mask in distance_bands(classes, L).items() if (m := both & mask).any()}
 
 
 def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: np.ndarray,
-           L: np.ndarray | None = None) -> dict:
-    """Metrics of predicted vs true labels; phi is the true bearing [rad] of each image and L
-    its distance [m] (for the by-distance scores, left out without it)."""
+           L: np.ndarray | None = None, phi_read: np.ndarray | None = None) -> dict:
+    """Metrics of predicted vs true labels; phi is the true bearing [rad] of each image, L its
+    distance [m] (for the by-distance scores, left out without it) and phi_read the bearing [rad]
+    the classifier reads (the predicted class centres when None)."""
     nv = classes.not_in_view
     labels, pred = np.asarray(labels, np.int64), np.asarray(pred, np.int64)
+    phi_read = class_phi(classes, pred) if phi_read is None else np.asarray(phi_read, np.float64)
     true_in, pred_in = labels != nv, pred != nv
     both = true_in & pred_in
     within = np.where(both, np.abs(labels - pred) <= 1, labels == pred)
-    err = np.abs(class_phi(classes, pred[both]) - phi[both])
+    err = np.abs(phi_read[both] - phi[both])
     floor = np.abs(class_phi(classes, labels[true_in]) - phi[true_in])
     tp = int(np.sum(~true_in & ~pred_in))
 
@@ -90,7 +93,7 @@ def scores(classes: BearingClasses, labels: np.ndarray, pred: np.ndarray, phi: n
         "not_in_view_n": int((~true_in).sum()),
         "mae_floor_deg": float(np.degrees(floor.mean())) if len(floor) else math.nan,
         **({"accuracy_by_distance": accuracy_by_distance(classes, labels, pred, L),
-            "mae_by_distance_deg": mae_by_distance(classes, labels, pred, phi, L)} if L is not None else {}),
+            "mae_by_distance_deg": mae_by_distance(classes, labels, pred, phi, phi_read, L)} if L is not None else {}),
     }
 
 
@@ -104,11 +107,12 @@ def evaluate(model_path: str | Path, data_dir: str | Path, precision: Precision 
     model, _ = load_model(model_path, settings)
     classes = classes_for(settings)
     data = shards.load(data_dir, limit=limit, max_label=classes.not_in_view)
-    pred, _ = BearingEstimator(model, classes, precision=precision).predict_batch(data.images)
+    pred, _, phi_read = BearingEstimator(model, classes, precision=precision).predict_batch(data.images)
     bad = int(np.sum(~np.isfinite(data.phi) & (data.labels != classes.not_in_view)))
     if bad:
         raise ValueError(f"dataset {data_dir}: {bad} in-view images have no ground-truth phi")
-    return {**scores(classes, data.labels, pred, data.phi, data.L), "env": meta.get("env"), "precision": precision}
+    return {**scores(classes, data.labels, pred, data.phi, data.L, phi_read), "env": meta.get("env"),
+            "precision": precision}
 
 
 def silhouette_bound(data_dir: str | Path, cfg: FovguardConfig, limit: int | None = None,

@@ -86,8 +86,8 @@ def test_quantised_and_fp32_models_agree(trained, precision):
     root, _ = trained
     model, _ = load_model(root / "m.pt", settings_from_config(CFG))
     data = shards.load(root / "test")
-    a, _ = BearingEstimator(model, CLASSES, precision="fp32").predict_batch(data.images)
-    b, _ = BearingEstimator(model, CLASSES, precision=precision).predict_batch(data.images)
+    a = BearingEstimator(model, CLASSES, precision="fp32").predict_batch(data.images)[0]
+    b = BearingEstimator(model, CLASSES, precision=precision).predict_batch(data.images)[0]
     assert np.mean(a == b) > 0.95
 
 
@@ -193,6 +193,26 @@ def test_cli_train_and_eval(tmp_path, trained, capsys):
     assert "not found" in capsys.readouterr().err
 
 
+def test_bearing_read_from_probabilities():
+    """The sub-class bearing: centre of a sure class, the boundary of an even split, the soft
+    targets' own phi back (inside the FOV, away from its edge), the edge class without the
+    neighbour beyond the FOV, NaN for not in view, and the same in descending class order."""
+    nv, w = CLASSES.not_in_view, CLASSES.width_rad
+    eye = np.eye(CLASSES.n_outputs)
+    split = 0.5 * (eye[10] + eye[11])
+    phi = CLASSES.centre(10) + 0.3 * w
+    target = CLASSES.soft_targets(np.array([CLASSES.label(phi)]), np.array([phi]), 0.5)[0]
+    edge = 0.6 * eye[0] + 0.4 * eye[1]
+    got = CLASSES.bearing(np.stack([eye[4], split, target, edge, eye[nv]]))
+    assert got[0] == pytest.approx(CLASSES.centre(4))
+    assert got[1] == pytest.approx(CLASSES.centre(10) + w / 2)
+    assert abs(got[2] - phi) < 0.1 * w  # the three-class mean of a Gaussian bump lands near its centre
+    assert got[3] == pytest.approx(0.6 * CLASSES.centre(0) + 0.4 * CLASSES.centre(1))
+    assert math.isnan(got[4])
+    desc = BearingClasses(CLASSES.psi_max_rad, CLASSES.n, ascending=False)
+    assert desc.bearing(split[None])[0] == pytest.approx(0.5 * (desc.centre(10) + desc.centre(11)))
+
+
 def test_soft_targets_split_boundary_cases_and_keep_not_in_view_hard():
     w = CLASSES.width_rad
     k = 10
@@ -205,3 +225,33 @@ def test_soft_targets_split_boundary_cases_and_keep_not_in_view_hard():
     assert t[2, CLASSES.not_in_view] == 1.0 and t[3, k] == 1.0  # not in view / unknown bearing: one-hot
     soft = CLASSES.soft_targets(np.array([k]), np.array([boundary]), 0.0)[0]
     assert np.array_equal(soft, np.eye(CLASSES.n_outputs)[k])
+
+
+def _faults_of_big_allocations(n: int = 5) -> int:
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(n):
+        torch.ones(24 * 1024 * 1024)  # 96 MB, the size of the first layer's gradient, freed at once
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+def test_reuse_freed_memory_stops_the_page_faults_of_a_step_and_is_undone():
+    from agents.perception.train import reuse_freed_memory
+
+    default = _faults_of_big_allocations()
+    with reuse_freed_memory() as ok:
+        if not ok:
+            pytest.skip("not glibc: malloc cannot be tuned")
+        torch.ones(24 * 1024 * 1024)  # the first one may fault: it grows the heap
+        kept = _faults_of_big_allocations()
+    assert default > 5 * 20000 and kept < default / 20, (default, kept)  # 96 MB = 24,576 pages
+    assert _faults_of_big_allocations() > 5 * 20000  # the defaults are back afterwards
+
+
+def test_bench_train_prints_each_variant(capsys):
+    assert main(["bench", "train", "--batch", "8", "--steps", "1", "--threads", "1"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [(v["batch"], v["malloc"]) for v in out["variants"]] == [(8, "default"), (8, "reuse")]
+    assert all(v["step_ms_per_image"] > v["data_ms_per_image"] > 0 for v in out["variants"])
+    assert main(["bench", "train", "--batch", "0"]) == 2

@@ -1,10 +1,11 @@
-"""Bearing estimate phi from one RGB frame: preprocess, MLP, class centre, softmax confidence.
+"""Bearing estimate phi from one RGB frame: preprocess, MLP, sub-class bearing, softmax confidence.
 
 Preprocessing: the frame is area-downscaled to the resolution the training images were
 rendered at (camera.mlp_width_px x mlp_height_px) and then common.image.to_model_input.
 
-phi is the centre [rad] of the most probable FOV interval (positive = leader to the left,
-common.labels); the not-in-view class gives phi = NaN. Inference runs under
+phi [rad] is read from the probabilities by common.labels.BearingClasses.bearing: the most
+probable FOV interval and its neighbours, weighted (positive = leader to the left); the
+not-in-view class gives phi = NaN. Inference runs under
 torch.inference_mode at one of three precisions (perception.mlp_precision):
 - fp32: the trained weights as they are (96 MB for the 24M-weight first layer);
 - int8: every Linear layer dynamically quantised (weights int8, activations quantised per
@@ -37,7 +38,7 @@ from common.labels import BearingClasses
 
 @dataclass(frozen=True)
 class BearingReading:
-    """One frame's classification: class index, its centre phi [rad] (NaN = not in view), probability."""
+    """One frame's classification: class index, bearing phi [rad] (NaN = not in view), its probability."""
 
     label: int
     phi: float
@@ -107,22 +108,24 @@ class BearingEstimator:
         with torch.inference_mode():
             return torch.softmax(self.net(to_tensor(images)), dim=1).numpy()
 
-    def predict_batch(self, images: np.ndarray, batch: int = 512) -> tuple[np.ndarray, np.ndarray]:
-        """Classes (B,) int64 and their probabilities (B,) for (B, S, S, 3) uint8 model inputs."""
-        labels, conf = [], []
+    def predict_batch(self, images: np.ndarray, batch: int = 512) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Classes (B,) int64, their probabilities (B,) and bearings phi (B,) [rad] (NaN = not in
+        view) for (B, S, S, 3) uint8 model inputs."""
+        labels, conf, phi = [], [], []
         for i in range(0, len(images), batch):
             p = self.probabilities(images[i : i + batch])
             labels.append(p.argmax(1))
             conf.append(p.max(1))
-        return np.concatenate(labels).astype(np.int64), np.concatenate(conf)
+            phi.append(self.classes.bearing(p))
+        return np.concatenate(labels).astype(np.int64), np.concatenate(conf), np.concatenate(phi)
 
     def read(self, rgb: np.ndarray) -> BearingReading:
         """Classify one camera frame (H, W, 3) uint8 RGB."""
         if self.mlp_size is not None and (rgb.shape[1], rgb.shape[0]) != self.mlp_size:
             rgb = cv2.resize(rgb, self.mlp_size, interpolation=cv2.INTER_AREA)
-        p = self.probabilities(to_model_input(rgb, self.image_size))[0]
-        k = int(p.argmax())
-        return BearingReading(k, self.classes.centre(k), float(p[k]))
+        p = self.probabilities(to_model_input(rgb, self.image_size))
+        k = int(p[0].argmax())
+        return BearingReading(k, float(self.classes.bearing(p)[0]), float(p[0, k]))
 
 
 def class_phi(classes: BearingClasses, labels: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The learned estimator a follower runs on each RGB-D frame: phi from the MLP, L from the
 double bounding box, both through the temporal filter (paper Section V).
 
-Per frame: the MLP classifies the frame (phi_raw = class centre, NaN when not in view); the
+Per frame: the MLP classifies the frame (phi_raw = its sub-class bearing, NaN when not in view); the
 distance step tracks the leader with CSRT, (re)initialised from phi_raw and the depth image,
 and measures L_raw (NaN when lost). Each filter takes its own measurement when there is one
 and otherwise holds its last value (paper.md decision); in_view is True only when both were

@@ -4,12 +4,17 @@ A seeded split holds out val_frac of the images (not augmented); the training pa
 augmented on the fly (agents.perception.augment). AdamW with a one-cycle learning rate,
 cross-entropy loss; after every epoch the model is scored on the validation part and the
 best epoch (highest exact-class accuracy, then lowest loss) is the one written to `out`.
-torch runs with `threads` intra-op threads while training and is restored afterwards.
+torch runs with `threads` intra-op threads while training and is restored afterwards, and so is
+glibc's malloc (reuse_freed_memory: the step's large blocks are reused, not mapped afresh).
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +57,55 @@ def classes_for(settings: dict) -> BearingClasses:
     )
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+_MALLOC_DEFAULT = 128 * 1024  # both thresholds' glibc defaults [bytes]
+_KEEP = 1 << 30  # [bytes]
+
+
+@contextmanager
+def reuse_freed_memory(enabled: bool = True) -> Iterator[bool]:
+    """Within the block, glibc's malloc serves blocks up to 1 GiB from its heap and keeps freed
+    memory there: a training step's large blocks (the 96 MB first-layer gradient, the batch's
+    activations) are then reused step after step instead of being mapped afresh and page-faulted
+    in, about 27,000 faults a step at batch 128 (`fovguard bench train`). Afterwards the default
+    thresholds come back and the heap is trimmed. Yields whether it took effect (False off glibc)."""
+    name = ctypes.util.find_library("c") if enabled else None
+    libc = ctypes.CDLL(name) if name else None
+    if libc is None or not hasattr(libc, "mallopt"):
+        yield False
+        return
+    ok = bool(libc.mallopt(_M_MMAP_THRESHOLD, _KEEP)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, _KEEP))
+    try:
+        yield ok
+    finally:
+        libc.mallopt(_M_MMAP_THRESHOLD, _MALLOC_DEFAULT)
+        libc.mallopt(_M_TRIM_THRESHOLD, _MALLOC_DEFAULT)
+        libc.malloc_trim(0)
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op thread count is n within the block and what it was afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def train_step(model: BearingMLP, optim: torch.optim.Optimizer, classes: BearingClasses, x: torch.Tensor,
+               y: torch.Tensor, phi: np.ndarray, label_sigma: float) -> float:
+    """One optimiser step on a collated batch (x images, y labels, phi true bearings [rad]) with
+    soft targets of label_sigma class widths; returns the batch's mean loss."""
+    optim.zero_grad(set_to_none=True)
+    target = torch.from_numpy(classes.soft_targets(y.numpy(), phi, label_sigma))  # one-hot at sigma 0
+    loss = torch.nn.functional.cross_entropy(model(x), target)
+    loss.backward()
+    optim.step()
+    return loss.item()
+
+
 def _score(model: BearingMLP, images: np.ndarray, labels: np.ndarray, batch: int = 512) -> tuple[float, float]:
     """(exact-class accuracy, mean cross-entropy) of the model on uint8 images."""
     model.eval()
@@ -75,9 +129,7 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
     train_idx, val_idx = split_indices(len(data), opts.val_frac, opts.seed)
     val_images, val_labels = data.images[val_idx], data.labels[val_idx]
 
-    threads_before = torch.get_num_threads()
-    torch.set_num_threads(opts.threads)
-    try:
+    with torch_threads(opts.threads), reuse_freed_memory():
         torch.manual_seed(opts.seed)
         model = BearingMLP(settings["image_size"], classes.n_outputs)
         if opts.init is not None:
@@ -96,13 +148,9 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
             total, n = 0.0, 0
             bar = tqdm(loader, desc=f"epoch {epoch + 1}/{opts.epochs}", disable=not opts.progress, leave=False)
             for x, y, phi in bar:
-                optim.zero_grad(set_to_none=True)
-                target = torch.from_numpy(classes.soft_targets(y.numpy(), phi, opts.label_sigma))  # one-hot at sigma 0
-                loss = torch.nn.functional.cross_entropy(model(x), target)
-                loss.backward()
-                optim.step()
+                loss = train_step(model, optim, classes, x, y, phi, opts.label_sigma)
                 sched.step()
-                total, n = total + loss.item() * len(y), n + len(y)
+                total, n = total + loss * len(y), n + len(y)
                 bar.set_postfix(loss=f"{total / n:.3f}")
             acc, vloss = _score(model, val_images, val_labels)
             history.append({"epoch": epoch + 1, "train_loss": total / max(n, 1),
@@ -116,7 +164,5 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
                         "val_accuracy": acc, "val_loss": vloss, "n_train": len(train_idx), "n_val": len(val_idx),
                         "data": str(data_dir), "env": meta.get("env")}
                 save_model(out, model, settings, info)
-    finally:
-        torch.set_num_threads(threads_before)
     return {"model": str(out), **best, "n_train": len(train_idx), "n_val": len(val_idx),
             "seconds": round(time.perf_counter() - t0, 1), "history": history}
