@@ -26,11 +26,21 @@ class BearingMLP(nn.Module):
             layers += [nn.Linear(a, b), nn.ReLU()]
         layers.append(nn.Linear(sizes[-1], n_outputs))
         self.net = nn.Sequential(*layers)
+        # the training images' mean of 4 x - 2, pixel by pixel (set_input_mean); zeros until set
+        self.register_buffer("input_mean", torch.zeros(3, image_size, image_size))
+
+    def set_input_mean(self, images: np.ndarray, chunk: int = 2048) -> None:
+        """Centre the inputs on the mean of (N, S, S, 3) uint8 images, pixel by pixel."""
+        total = np.zeros(images.shape[1:], np.float64)
+        for i in range(0, len(images), chunk):
+            total += images[i : i + chunk].sum(0, dtype=np.float64)
+        mean = total / max(len(images), 1) / 255.0
+        self.input_mean.copy_(torch.from_numpy(4.0 * mean - 2.0).permute(2, 0, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, 3, S, S) float32 in [0, 1] -> (B, n_outputs) logits (inputs centred to [-2, 2],
-        4 x - 2: one new tensor; on a contiguous x the flatten is a view)."""
-        return self.net(x.mul(4.0).sub_(2.0))
+        """x: (B, 3, S, S) float32 in [0, 1] -> (B, n_outputs) logits (inputs scaled to [-2, 2],
+        4 x - 2, minus the training mean: one new tensor; on a contiguous x the flatten is a view)."""
+        return self.net(x.mul(4.0).sub_(2.0).sub_(self.input_mean))
 
 
 def to_tensor(images: np.ndarray) -> torch.Tensor:

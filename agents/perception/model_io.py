@@ -1,6 +1,8 @@
 """Model files: the MLP's state_dict plus the camera and class settings it was trained for.
 
-A model file is a torch.save'd dict {"format", "settings", "state_dict", "info"}; settings
+A model file is a torch.save'd dict {"format", "settings", "state_dict", "info"} (format 2: the
+state_dict holds the MLP's input_mean; a format-1 file, made before it, loads with a zero mean,
+which is what it was trained with); settings
 hold the camera hfov [rad], depth range [m], the resolution [px] the dataset was rendered at
 (camera.mlp_width_px x mlp_height_px, which robots downscale their frames to), the number and
 order of the bearing classes and the MLP input size [px]. Loading checks them
@@ -17,7 +19,7 @@ import torch
 from agents.perception.mlp import BearingMLP
 from common.config import ConfigError, FovguardConfig
 
-FORMAT = 1
+FORMAT = 2
 _FLOAT_KEYS = ("hfov_rad", "depth_min_m", "depth_max_m")
 _EXACT_KEYS = ("n_classes", "class_order", "image_size", "mlp_width_px", "mlp_height_px")
 
@@ -79,7 +81,7 @@ def read_model_file(path: str | Path) -> dict:
         blob = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many types for a corrupt or foreign file
         raise ModelError(f"{p} is not a readable model file: {type(err).__name__}") from None
-    if (not isinstance(blob, dict) or blob.get("format") != FORMAT or "state_dict" not in blob
+    if (not isinstance(blob, dict) or blob.get("format") not in (1, FORMAT) or "state_dict" not in blob
             or not all(isinstance(blob.get(key, {}), dict) for key in ("settings", "state_dict", "info"))):
         raise ModelError(f"{p} is not a fovguard model file (format {FORMAT})")
     return blob
@@ -92,8 +94,11 @@ def load_model(path: str | Path, expected: dict) -> tuple[BearingMLP, dict]:
     settings = blob.get("settings") or {}
     check_settings(settings, expected, f"model {path}")
     model = BearingMLP(int(settings["image_size"]), int(settings["n_classes"]) + 1)
+    state = dict(blob["state_dict"])
+    if blob["format"] == 1:
+        state.setdefault("input_mean", model.input_mean)
     try:
-        model.load_state_dict(blob["state_dict"])
+        model.load_state_dict(state)
     except RuntimeError:
         raise ModelError(f"model {path}: weights do not fit the MLP for its settings") from None
     return model.eval(), dict(blob.get("info") or {})

@@ -134,6 +134,8 @@ def train(data_dir: str | Path, out: str | Path, opts: TrainOptions = TrainOptio
         model = BearingMLP(settings["image_size"], classes.n_outputs)
         if opts.init is not None:
             model.load_state_dict(load_model(opts.init, settings)[0].state_dict())
+        else:
+            model.set_input_mean(data.images[train_idx])
         items = AugmentedImages(data.images, data.labels, train_idx, Augmenter(classes), opts.seed, data.phi)
         loader = DataLoader(items, batch_size=opts.batch_size, shuffle=True, collate_fn=collate,
                             generator=torch.Generator().manual_seed(opts.seed), drop_last=len(items) > opts.batch_size)
