@@ -139,6 +139,28 @@ def test_model_with_other_settings_is_refused(tmp_path, override, key):
     assert "\n" not in str(err.value)
 
 
+def test_inputs_are_centred_on_the_training_mean_and_old_files_load_uncentred(trained, tmp_path):
+    root, _ = trained
+    model, _ = load_model(root / "m.pt", settings_from_config(CFG))
+    data = shards.load(root / "train", max_label=CLASSES.not_in_view)
+    from agents.perception.datasets import split_indices
+
+    train_idx, _ = split_indices(len(data), TrainOptions().val_frac, 0)
+    mean = 4.0 * data.images[train_idx].mean(0, dtype=np.float64) / 255.0 - 2.0  # (S, S, 3)
+    assert torch.allclose(model.input_mean, torch.from_numpy(mean).permute(2, 0, 1).float(), atol=1e-5)
+    # a format-1 file (no input_mean, made before centring) loads with zeros: it gives what it was trained for
+    blob = torch.load(root / "m.pt", weights_only=True)
+    state = {k: v for k, v in blob["state_dict"].items() if k != "input_mean"}
+    torch.save({**blob, "format": 1, "state_dict": state}, tmp_path / "old.pt")
+    old, _ = load_model(tmp_path / "old.pt", settings_from_config(CFG))
+    assert not old.input_mean.any()
+    x = torch.rand(4, 3, 88, 88)
+    with torch.inference_mode():
+        plain = old.net((x * 4 - 2).flatten(1))
+        assert torch.equal(old(x), plain)
+        assert not torch.allclose(model(x), plain)
+
+
 def test_missing_or_foreign_model_file_refused(tmp_path):
     with pytest.raises(ModelError, match="not found"):
         load_model(tmp_path / "none.pt", settings_from_config(CFG))
@@ -227,26 +249,34 @@ def test_soft_targets_split_boundary_cases_and_keep_not_in_view_hard():
     assert np.array_equal(soft, np.eye(CLASSES.n_outputs)[k])
 
 
-def _faults_of_big_allocations(n: int = 5) -> int:
-    import resource
+def _mapped_while_alive() -> int:
+    """Bytes glibc's malloc mapped afresh (mallinfo2's hblkhd) for a live 96 MB tensor, the size
+    of the first layer's gradient: mapped, it is page-faulted in anew each time."""
+    import ctypes
+    import ctypes.util
 
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(n):
-        torch.ones(24 * 1024 * 1024)  # 96 MB, the size of the first layer's gradient, freed at once
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                                         "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    libc.mallinfo2.restype = MallInfo2
+    before = libc.mallinfo2().hblkhd
+    t = torch.ones(24 * 1024 * 1024)
+    during = libc.mallinfo2().hblkhd
+    del t
+    return during - before
 
 
-def test_reuse_freed_memory_stops_the_page_faults_of_a_step_and_is_undone():
+def test_reuse_freed_memory_serves_a_steps_blocks_from_the_heap_and_is_undone():
     from agents.perception.train import reuse_freed_memory
 
-    default = _faults_of_big_allocations()
+    assert _mapped_while_alive() >= 96 * 2**20  # glibc's default: a block this large is mapped
     with reuse_freed_memory() as ok:
         if not ok:
             pytest.skip("not glibc: malloc cannot be tuned")
-        torch.ones(24 * 1024 * 1024)  # the first one may fault: it grows the heap
-        kept = _faults_of_big_allocations()
-    assert default > 5 * 20000 and kept < default / 20, (default, kept)  # 96 MB = 24,576 pages
-    assert _faults_of_big_allocations() > 5 * 20000  # the defaults are back afterwards
+        assert _mapped_while_alive() == 0  # from the heap, where the freed block stays for the next step
+    assert _mapped_while_alive() >= 96 * 2**20  # the defaults are back afterwards
 
 
 def test_bench_train_prints_each_variant(capsys):

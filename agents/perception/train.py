@@ -33,7 +33,7 @@ from common.labels import BearingClasses
 
 @dataclass(frozen=True)
 class TrainOptions:
-    epochs: int = 10
+    epochs: int = 13
     seed: int = 0
     batch_size: int = 128
     lr: float = 1e-3

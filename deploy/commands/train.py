@@ -15,7 +15,7 @@ HELP = "train the bearing MLP on a dataset made with `fovguard dataset`"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset directory (common/shards format)")
     p.add_argument("--out", required=True, help="model file to write, e.g. models/oval.pt")
-    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--epochs", type=int, default=13)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (one-cycle)")
