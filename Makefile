@@ -37,13 +37,27 @@ test: $(STAMP) system-deps
 test-all: $(STAMP) system-deps
 	$(BIN)/pytest -q -m ''
 
-# The bearing MLP: 28,000 oval-track images (the paper's training set size), then training.
-# Both are made only when missing and reused afterwards.
+# The bearing MLP: 28,000 oval-track images (the paper's training set size), then 13 epochs of
+# training, about 6 min on 2 cores. Both are made only when missing and reused afterwards.
 $(DATA)/meta.json: | $(STAMP)
 	$(BIN)/fovguard dataset --env oval --n 28000 --split train --seed 0 --out $(DATA) --force
 
 $(MODEL): | $(DATA)/meta.json
 	$(BIN)/fovguard train --data $(DATA) --out $(MODEL)
+
+# The best model the project knows how to make: 112,000 oval images (the first 28,000 are the
+# demo's), 8 epochs; about 16 min on 2 cores. Use it with --model models/oval-best.pt.
+BEST_DATA  := data/oval-train-112k
+BEST_MODEL := models/oval-best.pt
+
+$(BEST_DATA)/meta.json: | $(STAMP)
+	$(BIN)/fovguard dataset --env oval --n 112000 --split train --seed 0 --out $(BEST_DATA) --force
+
+$(BEST_MODEL): | $(BEST_DATA)/meta.json
+	$(BIN)/fovguard train --data $(BEST_DATA) --out $(BEST_MODEL) --epochs 8
+
+.PHONY: model-best
+model-best: $(BEST_MODEL)
 
 # The three-robot chain: simulator + three robot processes over Zenoh, learned estimators, CBF,
 # lockstep clock (reproducible whatever the machine's load).
