@@ -131,33 +131,35 @@ def silhouette_bound(data_dir: str | Path, cfg: FovguardConfig, limit: int | Non
 
 
 def plot_by_distance(result: dict, out: Path, title: str) -> None:
-    """Bar chart of the in-view exact-class accuracy by distance band: the model and, when the
-    result holds one, its silhouette bound."""
+    """Bars by distance band: the in-view exact-class accuracy (left) and the bearing MAE (right)
+    of the model and, when the result holds one, of its silhouette bound."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    series = [(f"model ({100 * result['accuracy']:.1f} % overall)", result["accuracy_by_distance"], "tab:blue")]
+    series = [(f"model ({100 * result['accuracy']:.1f} %, MAE {result['mae_deg']:.2f} deg)", result, "tab:blue")]
     if "silhouette_bound" in result:
         b = result["silhouette_bound"]
-        series.append((f"true-mask centroid ({100 * b['accuracy']:.1f} %, not-in-view given)",
-                       b["accuracy_by_distance"], "tab:grey"))
+        series.append((f"true-mask centroid ({100 * b['accuracy']:.1f} %, not-in-view given)", b, "tab:grey"))
     bands = list(result["accuracy_by_distance"])
     x = np.arange(len(bands))
     width = 0.8 / len(series)
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    for k, (label, acc, colour) in enumerate(series):
-        ax.bar(x + (k - (len(series) - 1) / 2) * width, [100 * acc.get(b, np.nan) for b in bands], width,
-               label=label, color=colour)
-    ax.set_xticks(x, [f"{b} m" for b in bands])
+    fig, (ax, ax_mae) = plt.subplots(1, 2, figsize=(11, 3.8))
+    for k, (label, r, colour) in enumerate(series):
+        at = x + (k - (len(series) - 1) / 2) * width
+        ax.bar(at, [100 * r["accuracy_by_distance"].get(b, np.nan) for b in bands], width, label=label, color=colour)
+        ax_mae.bar(at, [r.get("mae_by_distance_deg", {}).get(b, np.nan) for b in bands], width, color=colour)
+    for a in (ax, ax_mae):
+        a.set_xticks(x, [f"{b} m" for b in bands])
+        a.set_xlabel("distance L")
+        a.grid(axis="y", alpha=0.3)
     ax.set_ylim(0, 118)
     ax.set_yticks(range(0, 101, 20))
     ax.set_ylabel("in-view exact-class accuracy [%]")
-    ax.set_xlabel("distance L")
-    ax.set_title(title)
-    ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper center", ncol=len(series), fontsize="small", frameon=False)
+    ax_mae.set_ylabel("bearing MAE [deg]")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
