@@ -12,7 +12,8 @@ stops the robot once it is stale. In lockstep a follower steps on the frame of t
 the odometry of the last odometry tick <= k and its leader's state of the last one < k have
 arrived (both were sent before the simulator published tick k; other keys, other priorities,
 so they may come after the frame), waiting at most half runtime.lockstep_timeout_s (a step
-without them is counted, `late_inputs`): what a step sees does not depend on thread timing, and
+without them is counted, `late_inputs`, and the leader's state is not waited for again until one
+arrives: a dead leader costs one wait): what a step sees does not depend on thread timing, and
 two runs of one configuration repeat exactly.
 
 Only the newest frame is processed; one that is replaced before it was processed is counted as
@@ -109,6 +110,7 @@ class AgentNode:
         self._input_at: float | None = None  # wall time of the last frame (follower) or odometry (leader)
         self._state_at: float | None = None  # wall time of the last leader state, from the first tick on
         self._state_stamp = -math.inf  # the newest leader state's stamp admitted [s]
+        self._leader_late = False  # a lockstep wait for the leader's state timed out; reset by its next state
         self._odom_every = ticks_between(cfg.runtime.odom_rate_hz, cfg.sim.dt_s)
         self.outcome: str | None = None  # why the robot gave up (None: the run ended, or a signal)
         self.rejected: Counter[str] = Counter()
@@ -200,6 +202,7 @@ class AgentNode:
                 return
             self._state_at = time.monotonic()
             self._state_stamp = max(self._state_stamp, m.stamp)
+            self._leader_late = False
             self._cv.notify_all()
         with self._link_lock:
             self.link.send(m, m.stamp)  # enters the link when it was valid: the run's clock
@@ -294,10 +297,11 @@ class AgentNode:
         return self.latest_leader
 
     def _oracle_truth(self, t: float) -> bool:
-        """Give the oracle the truth of the frame's tick (waits briefly for it); False if none came."""
-        deadline = time.monotonic() + 0.2
+        """Give the oracle the truth of the frame's tick (waits for it: 0.2 s, in lockstep as long as for
+        the step's other inputs); False if none came."""
+        deadline = time.monotonic() + (0.5 * self.cfg.runtime.lockstep_timeout_s if self.lockstep else 0.2)
         with self._cv:
-            while t not in self._truth and self._done_at is None and time.monotonic() < deadline:
+            while t not in self._truth and time.monotonic() < deadline:  # also after a done: its last tick
                 self._cv.wait(0.01)
             truth = self._truth.get(t)
         if truth is None or len(truth.poses) <= self.i:
@@ -381,7 +385,7 @@ class AgentNode:
         own = (k // every) * every * dt
         if self._odom is None or self._odom.stamp < own - 0.5 * dt:
             return False
-        return k < 1 or self._state_stamp >= ((k - 1) // every) * every * dt - 0.5 * dt
+        return k < 1 or self._leader_late or self._state_stamp >= ((k - 1) // every) * every * dt - 0.5 * dt
 
     def _await_step_inputs(self) -> None:
         """Lockstep: wait (holding _cv) until the pending frame's inputs have arrived, at most half
@@ -391,6 +395,7 @@ class AgentNode:
             left = deadline - time.monotonic()
             if left <= 0.0:
                 self.count["late_inputs"] += 1
+                self._leader_late = True
                 return
             self._cv.wait(min(left, WAKE_S))
 

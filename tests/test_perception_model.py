@@ -249,34 +249,44 @@ def test_soft_targets_split_boundary_cases_and_keep_not_in_view_hard():
     assert np.array_equal(soft, np.eye(CLASSES.n_outputs)[k])
 
 
-def _mapped_while_alive() -> int:
-    """Bytes glibc's malloc mapped afresh (mallinfo2's hblkhd) for a live 96 MB tensor, the size
-    of the first layer's gradient: mapped, it is page-faulted in anew each time."""
-    import ctypes
-    import ctypes.util
+_MAPPED = """
+import ctypes, ctypes.util, json, torch
+from agents.perception.train import reuse_freed_memory
 
-    class MallInfo2(ctypes.Structure):
-        _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
-                                                         "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                               "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
 
-    libc = ctypes.CDLL(ctypes.util.find_library("c"))
-    libc.mallinfo2.restype = MallInfo2
+libc = ctypes.CDLL(ctypes.util.find_library("c"))
+libc.mallinfo2.restype = MallInfo2
+
+def mapped():  # bytes mapped afresh (hblkhd) for a live 96 MB tensor, the first layer's gradient
     before = libc.mallinfo2().hblkhd
     t = torch.ones(24 * 1024 * 1024)
-    during = libc.mallinfo2().hblkhd
-    del t
-    return during - before
+    return libc.mallinfo2().hblkhd - before
+
+out = {"default": mapped()}
+with reuse_freed_memory() as ok:
+    out["ok"], out["reused"] = ok, mapped()
+out["after"] = mapped()
+print(json.dumps(out))
+"""
 
 
 def test_reuse_freed_memory_serves_a_steps_blocks_from_the_heap_and_is_undone():
-    from agents.perception.train import reuse_freed_memory
+    """In a fresh interpreter (a heap other tests grew could serve the block from a hole anyway): by
+    default glibc maps a 96 MB block afresh, within the block it comes from the heap, afterwards
+    the default is back."""
+    import subprocess
+    import sys
 
-    assert _mapped_while_alive() >= 96 * 2**20  # glibc's default: a block this large is mapped
-    with reuse_freed_memory() as ok:
-        if not ok:
-            pytest.skip("not glibc: malloc cannot be tuned")
-        assert _mapped_while_alive() == 0  # from the heap, where the freed block stays for the next step
-    assert _mapped_while_alive() >= 96 * 2**20  # the defaults are back afterwards
+    res = subprocess.run([sys.executable, "-c", _MAPPED], capture_output=True, text=True, timeout=120,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    if not out["ok"]:
+        pytest.skip("not glibc: malloc cannot be tuned")
+    assert out["default"] >= 96 * 2**20 and out["reused"] == 0 and out["after"] >= 96 * 2**20, out
 
 
 def test_bench_train_prints_each_variant(capsys):
