@@ -6,12 +6,13 @@ import time
 from typing import Callable
 
 import numpy as np
+import pytest
 
 from common.calibration import FORMAT, calibration_settings, default_edges
 from common.config import FovguardConfig
 from deploy.processes import free_port
 
-__all__ = ["SHORT", "calibration_doc", "free_port", "wait_until"]
+__all__ = ["SHORT", "calibration_doc", "free_port", "wait_until"]  # and the fixture `model`
 
 # An 8 s mission (3 s behind, 5 s at 0.6 rad) at the 160x120 camera: the runtime tests' chains.
 SHORT = """
@@ -54,3 +55,18 @@ def calibration_doc(seed: int = 0, sha256: str = "ab" * 32, cfg: FovguardConfig 
         "mlp_n": grid(lambda i, j: 280), "mlp_q_phi_rad": grid(lambda i, j: float(rng.uniform(0.02, 0.2))),
         "merges": [], "data": [{"env": "oval", "seeds": [1000, 1001], "frames_per_drive": 900, "scores": 2400}],
     }
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    """An untrained model file for the default config (its MLP reads random classes; seeded: with this
+    seed a 90-frame drive gives a score on nearly every frame). A test module may define its own."""
+    import torch
+
+    from agents.perception.mlp import BearingMLP
+    from agents.perception.model_io import save_model, settings_from_config
+
+    torch.manual_seed(2)
+    path = tmp_path_factory.mktemp("model") / "m.pt"
+    save_model(path, BearingMLP(88, 22), settings_from_config(FovguardConfig()), {"note": "untrained"})
+    return path

@@ -8,10 +8,7 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
-from agents.perception.mlp import BearingMLP
-from agents.perception.model_io import save_model, settings_from_config
 from common.calibration import CalibrationError, file_sha256, load_calibration
 from common.config import FovguardConfig
 from conftest import calibration_doc
@@ -58,16 +55,6 @@ def test_scores_are_taken_where_the_filter_would_use_the_estimate():
     np.testing.assert_allclose(s["err_L"], 0.1)
     np.testing.assert_allclose(s["err_phi"], 0.02)
     assert np.sum(np.isfinite(s["err_mlp"])) == int(in_view.sum())
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    """An untrained model file for the default config (its MLP reads random classes; seeded: with this seed
-    the 90-frame drive gives a score on nearly every frame)."""
-    torch.manual_seed(2)
-    path = tmp_path_factory.mktemp("model") / "m.pt"
-    save_model(path, BearingMLP(88, 22), settings_from_config(CFG), {"note": "untrained"})
-    return path
 
 
 def test_calibrate_writes_a_file_for_its_model_that_the_chain_accepts(tmp_path, model):

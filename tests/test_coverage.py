@@ -7,10 +7,7 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
-from agents.perception.mlp import BearingMLP
-from agents.perception.model_io import save_model, settings_from_config
 from common.calibration import Calibration, file_sha256
 from common.config import FovguardConfig
 from conftest import calibration_doc
@@ -43,15 +40,6 @@ def test_only_bins_with_200_scores_are_judged_against_the_2_point_band():
     rows[0]["cov_L"] = 0.925
     assert not judge(rows, 0.05)["within_band"]
     assert judge(rows[1:], 0.05) == {"judged_bins": 0, "worst_deviation_points": None, "within_band": False}
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    """An untrained, seeded model file (as in test_calibrate: it gives scores on nearly every frame)."""
-    torch.manual_seed(2)
-    path = tmp_path_factory.mktemp("model") / "m.pt"
-    save_model(path, BearingMLP(88, 22), settings_from_config(CFG), {"note": "untrained"})
-    return path
 
 
 def test_coverage_refuses_test_drives_that_were_calibration_drives(tmp_path, model):

@@ -8,11 +8,8 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 import deploy.calibrate
-from agents.perception.mlp import BearingMLP
-from agents.perception.model_io import save_model, settings_from_config
 from common.calibration import file_sha256, load_calibration
 from common.config import FovguardConfig
 from common.mission import OvalRoute, initial_chain
@@ -90,14 +87,6 @@ def test_the_table_lists_the_search_and_every_setting_and_margin(tmp_path):
     assert "Wall time 10.0 min (1.0 min of it calibrating" in md and "![margins](m.png)" in md
     plot_margins(runs, ["default", "outdoor"], tmp_path / "m.png")
     assert (tmp_path / "m.png").stat().st_size > 10_000
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    torch.manual_seed(2)
-    path = tmp_path_factory.mktemp("model") / "m.pt"
-    save_model(path, BearingMLP(88, 22), settings_from_config(CFG), {"note": "untrained"})
-    return path
 
 
 def test_calibrations_are_made_once_per_world_and_camera_and_reused(tmp_path, model, monkeypatch):
