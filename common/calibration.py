@@ -77,12 +77,14 @@ class _Strict(BaseModel):
 
 
 class DataSource(_Strict):
-    """Drives of one world that gave scores: their seeds, frames rendered per drive and scores kept."""
+    """Drives of one world that gave scores: their seeds, frames rendered per drive, scores kept and the
+    frames not scored because the true leader was hidden although the filter would have used an estimate."""
 
     env: str = Field(min_length=1)
     seeds: tuple[int, ...] = Field(min_length=1)
     frames_per_drive: int = Field(ge=1)
     scores: int = Field(ge=0)
+    hidden: int = Field(0, ge=0)
 
 
 Grid = tuple[tuple[float, ...], ...]

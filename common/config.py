@@ -212,6 +212,11 @@ class PerceptionConfig(_Model):
     lost_after_frames: int = Field(3, ge=1, le=1000, description="consecutive not-in-view frames that drop the track")
     redetect_memory_frames: int = Field(
         15, ge=0, le=1000, description="re-detection prefers the range measured this many frames ago or less")
+    max_range_rate_mps: float = Field(
+        2.0, gt=0.0, le=50.0,
+        description="fastest the range to a leader can change (both robots at full speed) [m/s]: while the MLP has "
+                    "seen the leader in every frame since the last range, a re-detection further from it than "
+                    "max_jump_m plus this rate times the time since is refused")
     tracker_template_px: int = Field(48, ge=16, le=400, description="CSRT template size")
     tracker_scales: int = Field(5, ge=1, le=65, description="CSRT number of scales")
     tracker_admm_iterations: int = Field(

@@ -7,6 +7,12 @@ the filter would consume its estimate: the temporally filtered L~, phi~ exist an
 measured within controller.hold_lost_s. Scores are |phi~ - phi| [rad] and |L~ - L| [m] against the
 ground truth the drive placed the robots at, binned by the estimated (L~, |phi~|) (common/calibration);
 the MLP's single-image bearing |phi^ - phi| is scored over the frames that had a reading, in the same bins.
+Only frames with the true leader in view are scores (its box rendered: inside the FOV and not hidden by
+scenery): the margins bound the error of measuring a leader the camera can see, the case the barriers
+keep. A leader hidden while the filter still holds or, worse, the detector takes scenery for it (a drive
+that puts the leader 7 m away behind the oval's wall, the follower at 3 m from the wall, scored 4 m
+range errors) is a failure of detection, not a measurement error a margin could cover; those frames
+are counted (`hidden` per source in the file) and reported, not pooled with the scores.
 
 Split conformal: with n scores in a bin and miscoverage alpha, the quantile is the
 ceil((n + 1)(1 - alpha))-th smallest score (infinite when that exceeds n, i.e. n < ceil(1/alpha) - 1).
@@ -98,13 +104,18 @@ def bin_names(range_edges: tuple[float, ...], phi_edges: tuple[float, ...]) -> l
 
 def drive_scores(r: dict, cfg: FovguardConfig) -> dict[str, np.ndarray]:
     """The scored frames of one drive (deploy.drive.drive's rows): estimated L~ [m], phi~ [rad], filtered
-    errors err_L [m], err_phi [rad] and the MLP's error err_mlp [rad] (NaN without a reading)."""
+    errors err_L [m], err_phi [rad] and the MLP's error err_mlp [rad] (NaN without a reading); and
+    `hidden`, the number of frames the filter would have used although the true leader was hidden (by
+    scenery or outside the FOV): they are not scores (module docstring)."""
     t, in_view = r["t"], r["in_view"].astype(bool)
     seen = np.where(in_view, t, -np.inf)
     last_seen = np.maximum.accumulate(seen) if len(seen) else seen
-    use = np.isfinite(r["L_f"]) & np.isfinite(r["phi_f"]) & (t - last_seen <= cfg.controller.hold_lost_s)
+    used = np.isfinite(r["L_f"]) & np.isfinite(r["phi_f"]) & (t - last_seen <= cfg.controller.hold_lost_s)
+    shown = r["visible"].astype(bool) & (np.abs(r["phi"]) <= cfg.camera.psi_max_rad)
+    use = used & shown
     return {"L": r["L_f"][use], "phi": r["phi_f"][use], "err_L": np.abs(r["L_f"] - r["L"])[use],
-            "err_phi": np.abs(r["phi_f"] - r["phi"])[use], "err_mlp": np.abs(r["phi_raw"] - r["phi"])[use]}
+            "err_phi": np.abs(r["phi_f"] - r["phi"])[use], "err_mlp": np.abs(r["phi_raw"] - r["phi"])[use],
+            "hidden": np.array([int(np.sum(used & ~shown))])}
 
 
 def check_alpha(alpha: float, min_scores: int) -> None:
@@ -157,8 +168,8 @@ def calibration_from_scores(model: str | Path, scores: dict[str, dict[str, np.nd
     """The calibration at miscoverage alpha of render_scores' scores (drives with `seeds`, `frames` frames each),
     pooled over their worlds: one rendering serves several alphas."""
     check_alpha(alpha, min_scores)
-    sources = [DataSource(env=env, seeds=seeds, frames_per_drive=frames, scores=len(sc["L"]))
-               for env, sc in scores.items()]
+    sources = [DataSource(env=env, seeds=seeds, frames_per_drive=frames, scores=len(sc["L"]),
+                          hidden=int(np.sum(sc["hidden"]))) for env, sc in scores.items()]
     sc = {k: np.concatenate([part[k] for part in scores.values()]) for k in next(iter(scores.values()))}
     r_edges, p_edges = default_edges(cfg)
     rows, cols = len(r_edges) - 1, len(p_edges) - 1
@@ -200,4 +211,6 @@ def summary_lines(cal: Calibration) -> list[str]:
                          f"q_phi {math.degrees(cal.q_phi_rad[i][j]):6.2f}  q_L {cal.q_L_m[i][j]:6.3f}  "
                          f"MLP q_phi {'n/a' if mlp is None else f'{math.degrees(mlp):6.2f}'} (n {cal.mlp_n[i][j]})")
     lines += [f"  merged: {m}" for m in cal.merges]
+    lines += [f"  {d.env}: {d.scores} scores; {d.hidden} frames not scored, the filter holding an estimate of a "
+              "leader that was hidden (scenery, outside the FOV)" for d in cal.data]
     return lines

@@ -47,14 +47,16 @@ def test_scores_are_taken_where_the_filter_would_use_the_estimate():
     t = np.arange(150) * dt
     in_view = (t >= 0.5) & (t < 1.0)  # measured for half a second, then never again
     L_f = np.where(t >= 0.5, 1.5, np.nan)
-    r = {"t": t, "in_view": in_view, "L": np.full_like(t, 1.4), "phi": np.full_like(t, 0.1), "L_f": L_f,
-         "phi_f": np.where(t >= 0.5, 0.12, np.nan), "phi_raw": np.where(in_view, 0.15, np.nan)}
+    hidden = (t >= 0.6) & (t < 0.7)  # scenery hides the leader for 3 frames the filter uses
+    r = {"t": t, "in_view": in_view, "visible": ~hidden, "L": np.full_like(t, 1.4), "phi": np.full_like(t, 0.1),
+         "L_f": L_f, "phi_f": np.where(t >= 0.5, 0.12, np.nan), "phi_raw": np.where(in_view, 0.15, np.nan)}
     s = drive_scores(r, CFG)
-    expect = (t >= 0.5) & (t - np.where(t < 1.0, t, 1.0 - dt) <= hold + 1e-9)
-    assert len(s["L"]) == int(expect.sum()) and 0 < len(s["L"]) < len(t)
+    used = (t >= 0.5) & (t - np.where(t < 1.0, t, 1.0 - dt) <= hold + 1e-9)
+    assert len(s["L"]) == int((used & ~hidden).sum()) and 0 < len(s["L"]) < len(t)
+    assert s["hidden"].sum() == int(hidden.sum()) == 3
     np.testing.assert_allclose(s["err_L"], 0.1)
     np.testing.assert_allclose(s["err_phi"], 0.02)
-    assert np.sum(np.isfinite(s["err_mlp"])) == int(in_view.sum())
+    assert np.sum(np.isfinite(s["err_mlp"])) == int((in_view & ~hidden).sum())
 
 
 def test_calibrate_writes_a_file_for_its_model_that_the_chain_accepts(tmp_path, model):

@@ -98,7 +98,7 @@ def test_calibrations_are_made_once_per_world_and_camera_and_reused(tmp_path, mo
         n = 2000
         return {envs[0]: {"L": rng.uniform(0.7, 7.5, n), "phi": rng.uniform(-0.5, 0.5, n),
                           "err_L": rng.exponential(0.05, n), "err_phi": rng.exponential(0.02, n),
-                          "err_mlp": rng.exponential(0.03, n)}}
+                          "err_mlp": rng.exponential(0.03, n), "hidden": np.array([0])}}
 
     monkeypatch.setattr(deploy.calibrate, "render_scores", fake_scores)
     exp = Experiment(tmp_path, model, QUICK, reuse=False, config=None)

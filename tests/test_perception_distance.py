@@ -178,3 +178,34 @@ def test_redetection_continues_the_last_range_when_two_robots_stand_in_line():
             assert box is not None
             ranges[expect] = box_range(frame.depth, box, cam, CFG.perception)[0]
         assert abs(ranges[1.6] - 1.6) < 0.15 and abs(ranges[3.2] - 3.2) < 0.2, ranges
+
+
+def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery_behind_it():
+    """The leader at 1 m is measured; the next frames it stands inside the camera's minimum depth (its pixels
+    have no depth) and a robot-sized object 5 m further stands at the same bearing. The MLP sees the leader all
+    along, and it cannot have moved 5 m in a few frames: no range, where the old re-detection gave ~6 m (a
+    calibration drive scored a 5.5 m error over 6 s)."""
+    cam_cfg = CFG.camera
+    w, h = cam_cfg.width_px, cam_cfg.height_px
+    cam = Intrinsics.for_frame(cam_cfg, w, h)
+    rgb = np.random.default_rng(0).integers(0, 255, (h, w, 3), dtype=np.uint8)
+
+    def block(depth: np.ndarray, z: float) -> None:  # a robot-sized object z [m] ahead, on the optical axis
+        bw, bh = cam.f * CFG.perception.leader_width_m / z, cam.f * CFG.perception.leader_height_m / z
+        rows = slice(int(h / 2 - bh / 2), int(h / 2 + bh / 2))
+        depth[rows, int(w / 2 - bw / 2):int(w / 2 + bw / 2)] = z
+
+    near = np.full((h, w), np.nan, np.float32)
+    block(near, 1.0)
+    behind = np.full((h, w), np.nan, np.float32)
+    block(behind, 6.0)
+    behind[:, np.abs(np.arange(w) - w / 2) < 0.3 * w] = np.nan  # the leader, too close to measure, hides the centre...
+    block_cols = slice(int(w / 2 + 0.3 * w), int(w / 2 + 0.3 * w) + 8)
+    behind[int(h / 2 - 4):int(h / 2 + 4), block_cols] = 6.0  # ...and the object shows beside it, inside the strip
+    est = DistanceEstimator(cam_cfg, CFG.perception, strip_rad=1.0)
+    first = est.update(rgb, near, 0.0)
+    assert first.status == "reinit" and abs(first.L - 1.1) < 0.05
+    later = [est.update(rgb, behind, 0.0) for _ in range(10)]
+    assert all(math.isnan(r.L) for r in later), [(r.status, r.L) for r in later]
+    est.seen_since = False  # had the MLP lost the leader in between, the object could be it: taken
+    assert est.update(rgb, behind, 0.0).L > 5.5

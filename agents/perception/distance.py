@@ -21,7 +21,10 @@ Initialisation and re-initialisation use no ground truth: the MLP's bearing pick
 strip, depth pixels that stand above the ground (height from depth and row) and are not
 taller than a robot form candidate clusters in range, and the cluster near that bearing
 whose pixel size fits a robot at its range becomes the box (within redetect_memory_frames of
-the last measurement, the one whose range continues it is preferred). A track is dropped, and reported,
+the last measurement, the one whose range continues it is preferred; while the MLP has seen the leader
+in every frame since the last range, a candidate further from it than max_jump_m + max_range_rate_mps x
+the time since is refused: the leader cannot have got there, and a leader closer than the camera's
+minimum depth otherwise gave way to the scenery behind it). A track is dropped, and reported,
 when CSRT fails, the box leaves the frame, the inner box has too few depth pixels, the range
 leaves [D_min, D_max] or jumps by more than max_jump_m, the box's size does not fit a robot
 at that range, the box disagrees with the MLP bearing, or the MLP has seen no leader for
@@ -239,6 +242,17 @@ class DistanceEstimator:
         self.tracker: ScaledTracker | None = None
         self.misses = 0
         self.recent_L, self.recent_age = math.nan, 0  # last measured L [m], frames since (kept across a drop)
+        self.seen_since = False  # the MLP has seen the leader in every frame since recent_L
+
+    def _measured(self, L: float) -> None:
+        self.recent_L, self.recent_age, self.seen_since = L, 0, True
+
+    def _unreachable(self, L: float) -> bool:
+        """Is L [m] further from the last range than the leader, seen all along, can have moved since?"""
+        if not (self.seen_since and math.isfinite(self.recent_L)):
+            return False
+        reach = self.pc.max_jump_m + self.pc.max_range_rate_mps * self.recent_age / self.cam_cfg.rate_hz
+        return abs(L - self.recent_L) > reach
 
     def _expected_range(self) -> float:
         """Range [m] a re-detection should continue from, NaN when the last L is too old."""
@@ -295,6 +309,7 @@ class DistanceEstimator:
         h, w = depth.shape
         cam = Intrinsics.for_frame(self.cam_cfg, w, h)
         self.recent_age += 1
+        self.seen_since &= math.isfinite(phi_hint)
         t_track = t_depth = 0.0
         failure = None
         if step is None:
@@ -315,7 +330,7 @@ class DistanceEstimator:
                 t_depth += time.perf_counter() - t0
                 verdict = self._check(box, L, cam, phi_hint)
                 if verdict == "ok":
-                    self.recent_L, self.recent_age = L, 0
+                    self._measured(L)
                     return DistanceReading(L, box, "ok", 1e3 * t_track, 1e3 * t_depth)
                 failure = "track_lost"  # no depth on the box or implausible: the track no longer holds the leader
             self._drop()
@@ -330,11 +345,13 @@ class DistanceEstimator:
         L, _ = box_range(depth, box, cam, self.pc)
         t_depth += time.perf_counter() - t0
         verdict = self._check(box, L, cam, phi_hint)
+        if verdict == "ok" and self._unreachable(L):
+            verdict = "implausible"
         if verdict != "ok":  # no_depth | implausible
             return DistanceReading(math.nan, box, failure or verdict, 1e3 * t_track, 1e3 * t_depth)
         t0 = time.perf_counter()
         self.tracker = ScaledTracker(self.pc, rgb, box)
         t_track += time.perf_counter() - t0
         self.misses = 0
-        self.recent_L, self.recent_age = L, 0
+        self._measured(L)
         return DistanceReading(L, box, "reinit", 1e3 * t_track, 1e3 * t_depth)

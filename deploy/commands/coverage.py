@@ -53,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         for env in envs:
             rows = bin_coverage(cal, scores[env])
             panels.append({"calibration": path, "calibration_label": label, "alpha": cal.alpha, "env": env,
-                           "test_scores": int(len(scores[env]["L"])), **judge(rows, cal.alpha), "bins": rows})
+                           "test_scores": int(len(scores[env]["L"])),
+                           "hidden_frames": int(sum(scores[env]["hidden"])), **judge(rows, cal.alpha), "bins": rows})
             print("\n".join(coverage_lines(path, env, cal, rows)))
     plot_coverage(panels, out / "coverage.png")
     doc = {"model": args.model, "test_drives": {"envs": envs, "seeds": list(seeds), "frames_per_drive": args.frames},
