@@ -54,12 +54,18 @@ def add_experiment_arguments(p: argparse.ArgumentParser, out_help: str, quick_he
     p.add_argument("--config", help=f"TOML overriding the defaults (the experiment sets {sets})")
 
 
+# Many short drives rather than a few long ones: a drive's frames are correlated (filter, tracker, the scenery
+# behind the leader), so conformal coverage depends on how many drives there are (docs/design.md).
+DRIVES = 120
+DRIVE_FRAMES = 150
+
+
 def add_drive_arguments(p: argparse.ArgumentParser, envs: tuple[str, ...], env_help: str, drives: int, seed: int,
                         seed_rule: str) -> None:
     """The rendered drives of calibrate and coverage: --env (repeatable), --drives, --frames, --seed."""
     p.add_argument("--env", action="append", choices=envs, default=None, help=f"{env_help} (repeatable; default oval)")
     p.add_argument("--drives", type=int, default=drives, help="drives per world")
-    p.add_argument("--frames", type=int, default=900, help="frames per drive (30 per second)")
+    p.add_argument("--frames", type=int, default=DRIVE_FRAMES, help="frames per drive (30 per second)")
     p.add_argument("--seed", type=int, default=seed, help=f"drives use seeds SEED .. SEED+DRIVES-1 ({seed_rule})")
 
 
