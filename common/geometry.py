@@ -70,6 +70,13 @@ def follower_pose_for(leader: Pose, state: PairState, d: float) -> Pose:
     return Pose(fx - d * math.cos(theta_f), fy - d * math.sin(theta_f), theta_f)
 
 
+def leader_pose_for(follower: Pose, state: PairState, d: float) -> Pose:
+    """Inverse of pair_state the other way: the leader pose that `follower` sees at (L, alpha, phi)."""
+    fx, fy = front_point(follower, d)
+    beta = follower.theta + state.phi
+    return Pose(fx + state.L * math.cos(beta), fy + state.L * math.sin(beta), wrap_angle(beta + state.alpha))
+
+
 def fov_barriers(L: float | np.ndarray, phi: float | np.ndarray, L_min: float, L_max: float,
                  psi: float | np.ndarray) -> tuple:
     """h1..h4 of the field-of-view set L_min <= L <= L_max [m], |phi| <= psi [rad]: all >= 0

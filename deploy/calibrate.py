@@ -2,7 +2,10 @@
 
 Drives are rendered as in deploy/drive.py (the leader on the world's route, the follower placed at a
 slowly varying pair state, here sweeping log L over 0.7-7.5 m and phi over +-0.5 rad so that every
-bin is visited), and the learned estimator runs on every frame as on a robot. A frame gives a score when
+bin is visited), with the robot the leader follows in a chain ahead of it (DriveSpec.robot_ahead): a
+follower in a chain sees it beside or behind its leader, and the MLP, trained on one robot per image,
+reads a leader next to it several degrees towards it (docs/design.md). The learned estimator runs on
+every frame as on a robot. A frame gives a score when
 the filter would consume its estimate: the temporally filtered L~, phi~ exist and the leader was
 measured within controller.hold_lost_s. Scores are |phi~ - phi| [rad] and |L~ - L| [m] against the
 ground truth the drive placed the robots at, binned by the estimated (L~, |phi~|) (common/calibration);
@@ -140,12 +143,12 @@ def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], fr
     try:
         for env in envs:
             parts = []
-            with World(env, cfg, 2, seed=seeds[0]) as world:
+            with World(env, cfg, 3, seed=seeds[0]) as world:
                 for s in seeds:
                     est.reset()
                     spec = DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M, L_geometric=True,
                                      phi_amp_rad=CALIBRATION_PHI_AMP_RAD, phi_envelope=0.0,
-                                     period_s=CALIBRATION_PERIOD_S, seed=s)
+                                     period_s=CALIBRATION_PERIOD_S, seed=s, robot_ahead=True)
                     parts.append(drive_scores(drive(world, est.estimate, spec, cfg, progress), cfg))
             out[env] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     finally:

@@ -1,5 +1,7 @@
 """Rendered drives for judging the estimators: the leader follows the route, the follower is
 placed at a smoothly varying (L, alpha, phi) from it, every frame is rendered and estimated.
+With `robot_ahead` a third robot stands where the leader's own leader would in a chain, at its
+own smoothly varying pair state from the leader (AHEAD_*), often in the follower's view too.
 
 Ground truth (the poses) is used only to place the robots and to score; the estimators see
 the rendered RGB-D frames. `python -m deploy.drive --model M --env oval --png P`
@@ -12,14 +14,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 from tqdm import tqdm
 
 from common.config import FovguardConfig, load_config
-from common.geometry import PairState, follower_pose_for, pair_state
+from common.geometry import PairState, follower_pose_for, leader_pose_for, pair_state
+
+AHEAD_L_RANGE_M = (1.0, 2.5)  # the robot ahead's distance from the leader [m]
+AHEAD_ALPHA_AMP_RAD = 0.6
+AHEAD_PHI_AMP_RAD = 0.4  # inside the leader's own camera's view, as a chain keeps it
 
 
 @dataclass(frozen=True)
@@ -37,11 +43,13 @@ class DriveSpec:
     leave_view: tuple[int, int] | None = None  # frames [a, b) with the leader pushed out of the FOV
     phi_envelope: float = 0.31  # frequency of the slow envelope on phi, relative to L's [1]; 0: none
     L_geometric: bool = False  # L sweeps log(L) sinusoidally (as long in each octave) instead of L
+    robot_ahead: bool = False  # a third robot ahead of the leader, as in a chain (module docstring)
 
 
-def drive_states(spec: DriveSpec) -> list[PairState]:
-    """The (L, alpha, phi) of every frame."""
-    rng = np.random.default_rng(spec.seed)
+def drive_states(spec: DriveSpec, stream: int = 0) -> list[PairState]:
+    """The (L, alpha, phi) of every frame; stream > 0 draws the phases from another random stream of
+    the same seed."""
+    rng = np.random.default_rng([spec.seed, stream] if stream else spec.seed)
     a, b, c = rng.uniform(0, 2 * math.pi, 3)
     t = np.arange(spec.n_frames) * spec.dt_s
     w = 2 * math.pi / spec.period_s
@@ -60,31 +68,41 @@ def drive_states(spec: DriveSpec) -> list[PairState]:
     return [PairState(float(x), float(y), float(z)) for x, y, z in zip(L, alpha, phi)]
 
 
+def ahead_states(spec: DriveSpec) -> list[PairState]:
+    """The pair state (L, alpha, phi) of every frame of the robot ahead, seen from the leader."""
+    return drive_states(replace(spec, L_range_m=AHEAD_L_RANGE_M, L_geometric=False, alpha_amp_rad=AHEAD_ALPHA_AMP_RAD,
+                                phi_amp_rad=AHEAD_PHI_AMP_RAD, phi_envelope=0.0, leave_view=None), stream=1)
+
+
 def drive(world, estimate: Callable, spec: DriveSpec, cfg: FovguardConfig, progress: bool = True) -> dict:
-    """Render the drive in `world` (robots 0 and 1) and run estimate(rgb, depth) on each frame.
+    """Render the drive in `world` (robots 0 and 1; with spec.robot_ahead robots 0, 1 and 2, the
+    follower last) and run estimate(rgb, depth) on the follower's frames.
 
     Returns per-frame arrays: truth (L, phi, visible: leader box present), the estimator's
-    raw and filtered values, status and in_view. Frames where the follower would stand inside
+    raw and filtered values, status and in_view. Frames where a robot would stand inside
     scenery are skipped and counted."""
     d = cfg.controller.d_m
     rows: dict[str, list] = {k: [] for k in ("t", "L", "phi", "visible", "L_raw", "phi_raw", "L_f", "phi_f",
                                              "in_view", "status", "total_ms")}
     skipped = 0
     s0 = spec.seed * 7.3 % world.route.length_m
+    ahead = ahead_states(spec) if spec.robot_ahead else None
+    cam = 2 if ahead else 1
     for k, state in enumerate(tqdm(drive_states(spec), desc=f"drive {world.env}", disable=not progress, leave=False)):
         leader = world.route.pose_at(s0 + spec.leader_speed_mps * k * spec.dt_s)
         follower = follower_pose_for(leader, state, d)
-        if world.spec.footprints.blocked(follower.x, follower.y, margin=0.3):
+        placed = [follower] if ahead is None else [leader_pose_for(leader, ahead[k], d), follower]  # off the route
+        if any(world.spec.footprints.blocked(q.x, q.y, margin=0.3) for q in placed):
             skipped += 1
             continue
-        world.set_poses([leader, follower], stamp=k * spec.dt_s)
-        frame = world.render(1)
+        world.set_poses([leader, follower] if ahead is None else [placed[0], leader, follower], stamp=k * spec.dt_s)
+        frame = world.render(cam)
         truth = pair_state(leader, follower, d)
         est = estimate(frame.rgb, frame.depth)
         rows["t"].append(k * spec.dt_s)
         rows["L"].append(truth.L)
         rows["phi"].append(truth.phi)
-        rows["visible"].append(world.leader_box(1) is not None)
+        rows["visible"].append(world.leader_box(cam) is not None)
         rows["L_raw"].append(est.L_raw)
         rows["phi_raw"].append(est.phi_raw)
         rows["L_f"].append(est.L)

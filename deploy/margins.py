@@ -26,6 +26,7 @@ import numpy as np
 from common.calibration import CalibrationError, load_checked
 from common.config import ConfigError, FovguardConfig, dump_config, load_config
 from deploy.report import launch_run
+from deploy.run_config import DRIVE_FRAMES, DRIVES
 
 ALPHAS = (0.05, 0.2)
 MARGINS = ("none", "fixed", *(f"conformal {a:g}" for a in ALPHAS))
@@ -80,7 +81,7 @@ class MarginsPlan:
     def make(cls, quick: bool) -> "MarginsPlan":
         if quick:  # 1 setting x 4 margins x 1 seed, 21 s stages
             return cls(0.3, (0,), False, (CANDIDATES[0],), 3, cal_drives=2, cal_frames=450)
-        return cls(1.0, (0, 1, 2), True, (DEFAULT,), 3, cal_drives=10, cal_frames=900)
+        return cls(1.0, (0, 1, 2), True, (DEFAULT,), 3, cal_drives=DRIVES, cal_frames=DRIVE_FRAMES)
 
 
 def setting_config(setting: Setting, seed: int, plan: MarginsPlan, base: str | None,

@@ -7,7 +7,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agents.control.formation import g_inverse, g_matrix, pair_rates
-from common.geometry import PairState, Pose, follower_pose_for, pair_state, wrap_angle
+from common.geometry import PairState, Pose, follower_pose_for, leader_pose_for, pair_state, wrap_angle
 from common.unicycle import integrate_unicycle
 
 D = 0.1
@@ -40,12 +40,13 @@ def test_g_inverse_is_the_inverse(L, phi):
 
 @settings(max_examples=100, deadline=None)
 @given(L=st.floats(0.6, 8.0), alpha=angles, phi=st.floats(-1.5, 1.5), theta=angles)
-def test_pair_state_inverts_follower_pose(L, alpha, phi, theta):
+def test_pair_state_inverts_follower_and_leader_pose(L, alpha, phi, theta):
     leader = Pose(-3.0, 4.0, theta)
-    s = pair_state(leader, follower_pose_for(leader, PairState(L, alpha, phi), D), D)
-    assert math.isclose(s.L, L, rel_tol=1e-9)
-    assert abs(wrap_angle(s.alpha - alpha)) < 1e-9
-    assert abs(wrap_angle(s.phi - phi)) < 1e-9
+    for s in (pair_state(leader, follower_pose_for(leader, PairState(L, alpha, phi), D), D),
+              pair_state(leader_pose_for(leader, PairState(L, alpha, phi), D), leader, D)):
+        assert math.isclose(s.L, L, rel_tol=1e-9)
+        assert abs(wrap_angle(s.alpha - alpha)) < 1e-9
+        assert abs(wrap_angle(s.phi - phi)) < 1e-9
 
 
 def test_phi_sign_convention_leader_to_the_left_is_positive():
