@@ -71,6 +71,8 @@ def plot_coverage(panels: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    covs = [r[k] for p in panels for r in p["bins"] for k in ("cov_phi", "cov_L") if r[k] is not None]
+    bottom = min(0.8, math.floor(10 * (min(covs, default=0.8) - 0.05)) / 10) if covs else 0.0
     envs = list(dict.fromkeys(p["env"] for p in panels))
     cals = list(dict.fromkeys(p["calibration"] for p in panels))
     fig, axes = plt.subplots(len(envs), len(cals), figsize=(5.4 * len(cals), 3.9 * len(envs) + 0.6), sharey=True,
@@ -88,19 +90,20 @@ def plot_coverage(panels: list[dict], path: Path) -> None:
                        label=f"acceptance band (oval, +-{BAND_POINTS:g} points)")
         ax.axhline(target, color="k", ls="--", lw=1.0, label="1 - alpha")
         for k, r in enumerate(p["bins"]):
-            ax.text(k, 0.02, f"n {r['n']}" if r["n"] else "no scores", rotation=90, ha="center", va="bottom",
-                    fontsize=7, color="0.2")
+            ax.text(k, bottom + 0.01, f"n {r['n']}" if r["n"] else "no scores", rotation=90, ha="center",
+                    va="bottom", fontsize=7, color="0.2")
         ax.set_xticks(x, [r["bin"].split(",")[0][2:] + ("\ncentre" if r["cell"][1] == 0 else "\nedge")
                           for r in p["bins"]], fontsize=7)
-        ax.set_ylim(0.0, 1.05)
+        ax.set_ylim(max(bottom, 0.0), 1.02)
         ax.set_title(f"{p['env']} test drives, calibration on {p['calibration_label']}", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     for row in axes:
         row[0].set_ylabel("coverage per bin")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", ncol=len(labels), fontsize=8)
+    ncol = min(len(labels), 2 * len(cals))
+    fig.legend(handles, labels, loc="upper center", ncol=ncol, fontsize=8)
     fig.supxlabel("bin of the estimate: L~ [m], |phi~| in the centre or near the edge (the outermost two classes)",
                   fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / fig.get_figheight()))
+    fig.tight_layout(rect=(0, 0, 1, 1 - (0.3 + 0.2 * math.ceil(len(labels) / ncol)) / fig.get_figheight()))
     fig.savefig(path, dpi=110)
     plt.close(fig)
