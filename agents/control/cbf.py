@@ -255,8 +255,10 @@ class PassThroughFilter:
 class CBFFilter:
     """CBF-QP solved with OSQP; the problems are set up once and updated in place each call.
 
-    Two problems share the structure: the hard QP (box + four barriers) and, used only when the
-    hard one is infeasible, a relaxed QP with one slack per barrier weighted by slack_weight.
+    A nominal command that already satisfies the box and every barrier row is the optimum and is
+    returned as it is, without a solve. Two problems share the structure: the hard QP (box + four
+    barriers) and, used only when the hard one is infeasible, a relaxed QP with one slack per
+    barrier weighted by slack_weight.
     OSQP's hard answer is used only once checked: the active set its duals name must give a point that
     passes the KKT conditions (certified_point), so the answer is the exact optimum. An unchecked or
     unsolved one (iteration limit, inaccurate, infeasible) is replaced by exact_qp, which also decides
@@ -340,6 +342,11 @@ class CBFFilter:
         G, b, h = constraint_rows(meas, u_leader, self.safe, self.gamma, self.d)
         if not math.isfinite(sum(G) + sum(b)):  # finite input, yet overflowing rows (L near 0)
             return _stop(np.array([nv, nw]), h, "invalid_input")
+        vm, wm = self._box
+        if abs(nv) <= vm and abs(nw) <= wm and all(G[2 * j] * nv + G[2 * j + 1] * nw >= b[j] for j in range(4)):
+            # the nominal satisfies every row: it is the strictly convex QP's optimum, no solver needed
+            return FilterResult(u=np.array([nv, nw]), u_nominal=np.array([nv, nw]), h=h, active=(False,) * 4,
+                                modified=False, status="solved", solve_us=(time.perf_counter() - t0) * 1e6)
         wv, ww = self._w
         self._q[0], self._q[1] = -wv * nv, -ww * nw
         u, active, status = self._hard_solve(G, b, (nv, nw))
@@ -360,7 +367,6 @@ class CBFFilter:
             active = tuple(abs(float(y)) > 1e-9 for y in res.y[2:6])
             slack = max(0.0, float(max(res.x[2:])))
             status = f"relaxed ({res.info.status})"
-        vm, wm = self._box
         v, w = min(max(u[0], -vm), vm), min(max(u[1], -wm), wm)
         return FilterResult(
             u=np.array([v, w]), u_nominal=np.array([nv, nw]), h=h, active=active,
