@@ -2,7 +2,8 @@
 
 The model is trained in the test from a small oval-track dataset (REPORT_IMAGES images,
 REPORT_EPOCHS epochs): weaker than `make demo`'s, which is the point: the CBF must keep the
-leader in view with it.
+leader in view with it. About 5 minutes on 2 cores, so marked slow (`make test-all`): with it
+`make test` took 15 min 8 s of pytest on a clean clone (2026-12-15), over its 15-minute budget.
 """
 
 import json
@@ -11,6 +12,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+pytestmark = pytest.mark.slow
 
 REPORT_IMAGES = 10000
 REPORT_EPOCHS = 5
