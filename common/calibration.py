@@ -28,7 +28,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from common.config import ConfigError, FovguardConfig, validation_line
 from common.files import read_json
 
-FORMAT = "fovguard-calibration/1"
+# 2: scores from chain drives (a robot ahead of the leader) and hidden frames counted; a /1 file's
+# quantiles came from one-robot drives and are too narrow for a chain, so it is refused, not read.
+FORMAT = "fovguard-calibration/2"
 EDGE_CLASSES = 2  # the |phi| bin "near the edge" is the outermost EDGE_CLASSES bearing classes
 INNER_RANGE_EDGES_M = (1.0, 2.0, 4.0)  # range bins D_min-1, 1-2, 2-4, 4-D_max [m]
 

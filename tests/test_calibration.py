@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from common.calibration import Calibration, CalibrationError, file_sha256, load_calibration
+from common.calibration import FORMAT, Calibration, CalibrationError, file_sha256, load_calibration
 from common.config import ConfigError, FovguardConfig, load_config
 from conftest import calibration_doc
 from deploy.commands.launch import add_arguments
@@ -62,8 +62,9 @@ def test_a_bad_calibration_file_is_refused_in_one_line(tmp_path, doc, expect):
     (_spoiled(group=[[0, 0], [0, 0], [0, 0], [0, 0]]), "share their quantiles"),
     (_spoiled(data=[]), "data"),
     (_spoiled(format="fovguard-calibration/0"), "format 'fovguard-calibration/0'"),
+    (_spoiled(format="fovguard-calibration/1"), "format 'fovguard-calibration/1'"),  # one-robot drives
     (_spoiled(surprise=1), "surprise: Extra inputs"),
-    ("[1, 2]", "not a fovguard-calibration/1 file"),
+    ("[1, 2]", f"not a {FORMAT} file"),
 ])
 def test_every_defect_of_a_calibration_file_is_named_in_one_line(tmp_path, doc, expect):
     path = _write(tmp_path / "c.json", doc)
