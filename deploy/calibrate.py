@@ -130,6 +130,13 @@ def check_alpha(alpha: float, min_scores: int) -> None:
                                f"{alpha:g}: fewer give no finite quantile")
 
 
+def drive_spec(seed: int, frames: int) -> DriveSpec:
+    """The calibration (and coverage) drive with `seed`: the sweeps above, a robot ahead of the leader."""
+    return DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M, L_geometric=True,
+                     phi_amp_rad=CALIBRATION_PHI_AMP_RAD, phi_envelope=0.0, period_s=CALIBRATION_PERIOD_S,
+                     seed=seed, robot_ahead=True)
+
+
 def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], frames: int, cfg: FovguardConfig,
                   progress: bool = True) -> dict[str, dict[str, np.ndarray]]:
     """Each world's scores (drive_scores of its drives with `seeds`, `frames` frames each, concatenated) of the
@@ -146,10 +153,7 @@ def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], fr
             with World(env, cfg, 3, seed=seeds[0]) as world:
                 for s in seeds:
                     est.reset()
-                    spec = DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M, L_geometric=True,
-                                     phi_amp_rad=CALIBRATION_PHI_AMP_RAD, phi_envelope=0.0,
-                                     period_s=CALIBRATION_PERIOD_S, seed=s, robot_ahead=True)
-                    parts.append(drive_scores(drive(world, est.estimate, spec, cfg, progress), cfg))
+                    parts.append(drive_scores(drive(world, est.estimate, drive_spec(s, frames), cfg, progress), cfg))
             out[env] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     finally:
         est.close()

@@ -72,7 +72,7 @@ def plot_coverage(panels: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     covs = [r[k] for p in panels for r in p["bins"] for k in ("cov_phi", "cov_L") if r[k] is not None]
-    bottom = min(0.8, math.floor(10 * (min(covs, default=0.8) - 0.05)) / 10) if covs else 0.0
+    bottom = max(0.0, min(0.8, math.floor(10 * (min(covs) - 0.05)) / 10)) if covs else 0.0
     envs = list(dict.fromkeys(p["env"] for p in panels))
     cals = list(dict.fromkeys(p["calibration"] for p in panels))
     fig, axes = plt.subplots(len(envs), len(cals), figsize=(5.4 * len(cals), 3.9 * len(envs) + 0.6), sharey=True,
@@ -94,7 +94,7 @@ def plot_coverage(panels: list[dict], path: Path) -> None:
                     va="bottom", fontsize=7, color="0.2")
         ax.set_xticks(x, [r["bin"].split(",")[0][2:] + ("\ncentre" if r["cell"][1] == 0 else "\nedge")
                           for r in p["bins"]], fontsize=7)
-        ax.set_ylim(max(bottom, 0.0), 1.02)
+        ax.set_ylim(bottom, 1.02)
         ax.set_title(f"{p['env']} test drives, calibration on {p['calibration_label']}", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     for row in axes:

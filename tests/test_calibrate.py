@@ -62,24 +62,24 @@ def test_scores_are_taken_where_the_filter_would_use_the_estimate():
 def test_calibration_drives_have_the_robot_ahead_in_the_followers_view():
     """A chain's follower sees its leader's leader too; the calibration drives put it there, in view
     beside or behind the leader for a good share of the frames, and it never hides the leader."""
+    from dataclasses import replace
+
     from agents.perception.estimate import PerceptionEstimate
-    from deploy.calibrate import CALIBRATION_L_RANGE_M, CALIBRATION_PERIOD_S, CALIBRATION_PHI_AMP_RAD
-    from deploy.drive import DriveSpec, drive
+    from deploy.calibrate import drive_spec
+    from deploy.drive import drive
     from sim.world import World
 
     seen = []
+    spec = drive_spec(1000, 90)  # what render_scores drives
     with World("oval", CFG, 3, seed=1000) as w:
         def look(rgb, depth):
             seen.append(int(np.count_nonzero(w.render_raw(2).seg == w.bodies[0])))
             return PerceptionEstimate(math.nan, math.nan)
 
-        spec = DriveSpec(n_frames=90, L_range_m=CALIBRATION_L_RANGE_M, L_geometric=True,
-                         phi_amp_rad=CALIBRATION_PHI_AMP_RAD, phi_envelope=0.0, period_s=CALIBRATION_PERIOD_S,
-                         seed=1000, robot_ahead=True)
         ahead = drive(w, look, spec, CFG, progress=False)
     with World("oval", CFG, 2, seed=1000) as w:
         alone = drive(w, lambda rgb, depth: PerceptionEstimate(math.nan, math.nan),
-                      DriveSpec(**{**spec.__dict__, "robot_ahead": False}), CFG, progress=False)
+                      replace(spec, robot_ahead=False), CFG, progress=False)
     assert np.mean(np.array(seen) > 20) > 0.3
     assert len(ahead["t"]) == len(alone["t"]) and np.array_equal(ahead["visible"], alone["visible"])
 
