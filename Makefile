@@ -37,15 +37,16 @@ test: $(STAMP) system-deps
 test-all: $(STAMP) system-deps
 	$(BIN)/pytest -q -m ''
 
-# The bearing MLP: 28,000 oval-track images (the paper's training set size), then 13 epochs of
-# training, about 6 min on 2 cores. Both are made only when missing and reused afterwards.
+# The bearing MLP: 42,000 oval-track images (about half of those in view with a robot ahead of the
+# leader, as in a chain), then 13 epochs of training, about 7.5 min on 2 cores. Both are made only
+# when missing and reused afterwards.
 $(DATA)/meta.json: | $(STAMP)
-	$(BIN)/fovguard dataset --env oval --n 28000 --split train --seed 0 --out $(DATA) --force
+	$(BIN)/fovguard dataset --env oval --n 42000 --split train --seed 0 --out $(DATA) --force
 
 $(MODEL): | $(DATA)/meta.json
 	$(BIN)/fovguard train --data $(DATA) --out $(MODEL)
 
-# The best model the project knows how to make: 112,000 oval images (the first 28,000 are the
+# The best model the project knows how to make: 112,000 oval images (the first 42,000 are the
 # demo's), 8 epochs; about 16 min on 2 cores. Use it with --model models/oval-best.pt.
 BEST_DATA  := data/oval-train-112k
 BEST_MODEL := models/oval-best.pt

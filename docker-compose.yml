@@ -73,8 +73,8 @@ services:
       - >-
         if test -s /models/oval.pt; then echo "model: reusing /models/oval.pt"; else
         echo "model: training /models/oval.pt" &&
-        fovguard dataset --env oval --n ${FOVGUARD_DATASET_N:-28000} --split train --force --out /models/data/oval-train &&
-        fovguard train --data /models/data/oval-train --epochs ${FOVGUARD_TRAIN_EPOCHS:-10} --out /models/oval.pt; fi
+        fovguard dataset --env oval --n ${FOVGUARD_DATASET_N:-42000} --split train --force --out /models/data/oval-train &&
+        fovguard train --data /models/data/oval-train --epochs ${FOVGUARD_TRAIN_EPOCHS:-13} --out /models/oval.pt; fi
     volumes:
       - models:/models
     restart: "no"

@@ -207,6 +207,9 @@ class PerceptionConfig(_Model):
     leader_width_m: float = Field(0.235, gt=0.0, le=2.0, description="expected leader width for box checks")
     leader_height_m: float = Field(0.22, gt=0.0, le=2.0, description="expected leader height for box checks")
     ground_clearance_m: float = Field(0.03, ge=0.0, le=0.5, description="points lower than this are ground")
+    seen_through_share: float = Field(
+        0.5, gt=0.0, le=1.0, description="a box whose ground in front has more than this share without depth is "
+        "seen past something closer than the camera's minimum depth")
     max_jump_m: float = Field(0.5, gt=0.0, le=10.0, description="larger frame-to-frame change of L = implausible")
     bearing_tol_classes: float = Field(3.0, gt=0.0, le=50.0, description="tracker box vs MLP bearing tolerance")
     lost_after_frames: int = Field(3, ge=1, le=1000, description="consecutive not-in-view frames that drop the track")

@@ -132,6 +132,21 @@ class StageSchedule:
         return st.L_d_m, st.alpha_d_rad
 
 
+@dataclass(frozen=True)
+class AheadEnvelope:
+    """Where the robot ahead of a leader stands in a chain, as the leader's pair state to it: the
+    range of L [m] and the amplitudes of alpha and phi [rad] (phi inside the leader's own view, as
+    its filter keeps it). Datasets and calibration drives put a third robot there, since a
+    follower's camera often sees its leader's leader too."""
+
+    L_range_m: tuple[float, float] = (1.0, 2.5)
+    alpha_amp_rad: float = 0.6
+    phi_amp_rad: float = 0.4
+
+
+CHAIN_AHEAD = AheadEnvelope()
+
+
 def initial_chain(route: OvalRoute, n_robots: int, spacing_m: float, d: float, start_max_m: float) -> list[Pose]:
     """Start poses on the route, all heading along it. Each follower stands behind its leader
     on the route where its front point is spacing_m [m] from the leader's centre. Robot 0

@@ -3,9 +3,10 @@
 Drives are rendered as in deploy/drive.py (the leader on the world's route, the follower placed at a
 slowly varying pair state, here sweeping log L over 0.7-7.5 m and phi over +-0.5 rad so that every
 bin is visited), with the robot the leader follows in a chain ahead of it (DriveSpec.robot_ahead): a
-follower in a chain sees it beside or behind its leader, and the MLP, trained on one robot per image,
-reads a leader next to it several degrees towards it (docs/design.md). The learned estimator runs on
-every frame as on a robot. A frame gives a score when
+follower in a chain sees it beside or behind its leader, and a second robot in view is where the
+estimator errs most (the MLP reads towards it, the tracker may take it; docs/design.md). The learned
+estimator runs on every frame as on a robot; drives are spread over worker processes. A frame gives a
+score when
 the filter would consume its estimate: the temporally filtered L~, phi~ exist and the leader was
 measured within controller.hold_lost_s. Scores are |phi~ - phi| [rad] and |L~ - L| [m] against the
 ground truth the drive placed the robots at, binned by the estimated (L~, |phi~|) (common/calibration);
@@ -26,9 +27,12 @@ every group has enough; each bin then carries its group's quantile, and the merg
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
+import os
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from common.calibration import (
     FORMAT,
@@ -137,27 +141,66 @@ def drive_spec(seed: int, frames: int) -> DriveSpec:
                      seed=seed, robot_ahead=True)
 
 
-def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], frames: int, cfg: FovguardConfig,
-                  progress: bool = True) -> dict[str, dict[str, np.ndarray]]:
-    """Each world's scores (drive_scores of its drives with `seeds`, `frames` frames each, concatenated) of the
-    learned estimator of `model`, rendered with cfg's camera."""
+_SCORER: dict = {}  # per worker process: the estimator, the config and one World per env
+
+
+def _init_scorer(model: str, cfg: FovguardConfig) -> None:
     from agents.perception.estimator import LearnedEstimator  # torch: only for this command
 
-    est = LearnedEstimator(model, cfg)  # a bad model is refused before pybullet prints its banner
+    _SCORER.update(est=LearnedEstimator(model, cfg), cfg=cfg, worlds={})
+
+
+def _close_scorer() -> None:
+    for world in _SCORER.pop("worlds", {}).values():
+        world.close()
+    if "est" in _SCORER:
+        _SCORER.pop("est").close()
+
+
+def _score_drive(task: tuple[str, int, int]) -> tuple[str, int, dict[str, np.ndarray]]:
+    """drive_scores of calibration drive `seed` in world `env` (the worker's estimator, reset; the camera
+    noise drawn from the seed, so a drive scores alike in any worker)."""
     from sim.world import World
 
-    out = {}
-    try:
-        for env in envs:
-            parts = []
-            with World(env, cfg, 3, seed=seeds[0]) as world:
-                for s in seeds:
-                    est.reset()
-                    parts.append(drive_scores(drive(world, est.estimate, drive_spec(s, frames), cfg, progress), cfg))
-            out[env] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    finally:
-        est.close()
-    return out
+    env, seed, frames = task
+    est, cfg, worlds = _SCORER["est"], _SCORER["cfg"], _SCORER["worlds"]
+    if env not in worlds:
+        worlds[env] = World(env, cfg, 3)
+    world = worlds[env]
+    world.reseed(seed)
+    est.reset()
+    return env, seed, drive_scores(drive(world, est.estimate, drive_spec(seed, frames), cfg, progress=False), cfg)
+
+
+def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], frames: int, cfg: FovguardConfig,
+                  progress: bool = True, workers: int | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """Each world's scores (drive_scores of its drives with `seeds`, `frames` frames each, concatenated in seed
+    order) of the learned estimator of `model`, rendered with cfg's camera, on `workers` processes (default:
+    one per core); the scores do not depend on the number of workers."""
+    from agents.perception.estimator import LearnedEstimator
+
+    LearnedEstimator(model, cfg).close()  # a bad model is refused here, before any worker starts
+    tasks = [(env, s, frames) for env in envs for s in seeds]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
+    done: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    with tqdm(total=len(tasks), unit="drive", desc="calibration drives", disable=not progress) as bar:
+        if workers == 1:
+            _init_scorer(str(model), cfg)
+            try:
+                for task in tasks:
+                    env, s, sc = _score_drive(task)
+                    done[env, s] = sc
+                    bar.update()
+            finally:
+                _close_scorer()
+        else:
+            with mp.get_context("spawn").Pool(workers, initializer=_init_scorer, initargs=(str(model), cfg)) as pool:
+                for env, s, sc in pool.imap_unordered(_score_drive, tasks):
+                    done[env, s] = sc
+                    bar.update()
+                pool.close()
+                pool.join()  # workers exit cleanly (terminated, they would leave their semaphores behind)
+    return {env: {k: np.concatenate([done[env, s][k] for s in seeds]) for k in done[env, seeds[0]]} for env in envs}
 
 
 def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames: int, alpha: float,

@@ -1,7 +1,8 @@
 """Rendered drives for judging the estimators: the leader follows the route, the follower is
 placed at a smoothly varying (L, alpha, phi) from it, every frame is rendered and estimated.
 With `robot_ahead` a third robot stands where the leader's own leader would in a chain, at its
-own smoothly varying pair state from the leader (AHEAD_*), often in the follower's view too.
+own smoothly varying pair state from the leader (common.mission.CHAIN_AHEAD), often in the
+follower's view too.
 
 Ground truth (the poses) is used only to place the robots and to score; the estimators see
 the rendered RGB-D frames. `python -m deploy.drive --model M --env oval --png P`
@@ -22,10 +23,7 @@ from tqdm import tqdm
 
 from common.config import FovguardConfig, load_config
 from common.geometry import PairState, follower_pose_for, leader_pose_for, pair_state
-
-AHEAD_L_RANGE_M = (1.0, 2.5)  # the robot ahead's distance from the leader [m]
-AHEAD_ALPHA_AMP_RAD = 0.6
-AHEAD_PHI_AMP_RAD = 0.4  # inside the leader's own camera's view, as a chain keeps it
+from common.mission import CHAIN_AHEAD
 
 
 @dataclass(frozen=True)
@@ -70,8 +68,9 @@ def drive_states(spec: DriveSpec, stream: int = 0) -> list[PairState]:
 
 def ahead_states(spec: DriveSpec) -> list[PairState]:
     """The pair state (L, alpha, phi) of every frame of the robot ahead, seen from the leader."""
-    return drive_states(replace(spec, L_range_m=AHEAD_L_RANGE_M, L_geometric=False, alpha_amp_rad=AHEAD_ALPHA_AMP_RAD,
-                                phi_amp_rad=AHEAD_PHI_AMP_RAD, phi_envelope=0.0, leave_view=None), stream=1)
+    a = CHAIN_AHEAD
+    return drive_states(replace(spec, L_range_m=a.L_range_m, L_geometric=False, alpha_amp_rad=a.alpha_amp_rad,
+                                phi_amp_rad=a.phi_amp_rad, phi_envelope=0.0, leave_view=None), stream=1)
 
 
 def drive(world, estimate: Callable, spec: DriveSpec, cfg: FovguardConfig, progress: bool = True) -> dict:

@@ -26,13 +26,13 @@ import numpy as np
 from common.calibration import CalibrationError, load_checked
 from common.config import ConfigError, FovguardConfig, dump_config, load_config
 from deploy.report import launch_run
-from deploy.run_config import DRIVE_FRAMES, DRIVES
+from deploy.run_config import CALIBRATION_SEED, DRIVE_FRAMES
 
 ALPHAS = (0.05, 0.2)
 MARGINS = ("none", "fixed", *(f"conformal {a:g}" for a in ALPHAS))
 START_STEP_M = 0.5  # seed k starts the chain k * START_STEP_M [m] further back along the route
 MIN_SCORES = 50  # calibrate's default: a bin with fewer scores is pooled
-CALIBRATION_SEED = 1000  # calibrate's default seeds: SEED .. SEED + drives - 1
+CAL_DRIVES = 120  # per calibration: the experiment calibrates every world and camera it runs (about 80 s each)
 NOISE = (("camera.rgb_noise_std", 20.0), ("camera.depth_noise_std_m", 0.05))
 
 
@@ -81,7 +81,7 @@ class MarginsPlan:
     def make(cls, quick: bool) -> "MarginsPlan":
         if quick:  # 1 setting x 4 margins x 1 seed, 21 s stages
             return cls(0.3, (0,), False, (CANDIDATES[0],), 3, cal_drives=2, cal_frames=450)
-        return cls(1.0, (0, 1, 2), True, (DEFAULT,), 3, cal_drives=DRIVES, cal_frames=DRIVE_FRAMES)
+        return cls(1.0, (0, 1, 2), True, (DEFAULT,), 3, cal_drives=CAL_DRIVES, cal_frames=DRIVE_FRAMES)
 
 
 def setting_config(setting: Setting, seed: int, plan: MarginsPlan, base: str | None,

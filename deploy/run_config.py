@@ -55,9 +55,12 @@ def add_experiment_arguments(p: argparse.ArgumentParser, out_help: str, quick_he
 
 
 # Many short drives rather than a few long ones: a drive's frames are correlated (filter, tracker, the scenery
-# behind the leader), so conformal coverage depends on how many drives there are (docs/design.md).
-DRIVES = 120
+# behind the leader, the robot ahead), so conformal coverage depends on how many drives there are; 120 drives
+# left bins 8 points off (docs/design.md). 1,200 drives of one world take about 13 min on 2 cores.
+DRIVES = 1200
 DRIVE_FRAMES = 150
+CALIBRATION_SEED = 1000  # calibrate's drives: seeds CALIBRATION_SEED .. + drives - 1
+TEST_SEED = 5000  # coverage's test drives, past the default calibration's seeds
 
 
 def add_drive_arguments(p: argparse.ArgumentParser, envs: tuple[str, ...], env_help: str, drives: int, seed: int,

@@ -10,6 +10,13 @@ Sampling (world frame, metres, radians):
   25 % too close (L in [0.3, D_min)), 25 % too far (L in (D_max, 12 m]), phi in the FOV.
 - leader heading: uniform (alpha uniform in [-pi, pi)); the leader is never inside scenery,
   so it can stand behind walls, fences or trees and be hidden.
+- robot ahead: for AHEAD_SHARE of the in-view targets a third robot is placed where the leader's
+  own leader would in a chain (pair state from the leader uniform in common.mission.CHAIN_AHEAD),
+  on free ground and farther from the follower than the leader, so it never hides it (a leader
+  facing its follower has no such place: about half of the in-view images get one); often in
+  view beside or behind the leader, as robot 0 is in robot 2's camera. The label stays the
+  leader's: the classifier learns to read the nearer robot of the two. Not-in-view targets get
+  none, so that class never shows a robot that is not the leader as a stand-in for it.
 The stored label is BearingClasses.label(phi, L, visible) with visible = the leader has at
 least sim.world.min_visible_px pixels in the segmentation mask; a hidden leader is therefore
 class n whatever its target was, and the meta records why each not-in-view image is one.
@@ -34,9 +41,10 @@ import numpy as np
 from tqdm import tqdm
 
 from common.config import FovguardConfig
-from common.geometry import Pose, front_point, pair_state, wrap_angle
+from common.geometry import PairState, Pose, front_point, leader_pose_for, pair_state, wrap_angle
 from common.image import to_model_input
 from common.labels import BearingClasses
+from common.mission import CHAIN_AHEAD
 from common.shards import SPLITS, write_meta, write_shard
 from sim.camera import RawImage
 from sim.world import World, min_visible_px
@@ -49,6 +57,10 @@ TOO_CLOSE_M = 0.3
 TOO_FAR_M = 12.0
 REASONS = ("out_of_angle", "out_of_range", "hidden")
 MAX_TRIES = 10_000  # rejection-sampling attempts before giving up on a world
+AHEAD_SHARE = 0.75  # share of in-view targets a robot ahead is placed for (about 2/3 of them find a place)
+AHEAD_TRIES = 20  # placements of the robot ahead tried before rendering without one
+AHEAD, LEADER, FOLLOWER = 0, 1, 2  # robot indices in a dataset world
+HIDDEN_BEHIND_M = 20.0  # an absent robot ahead stands this far behind the follower's camera
 
 
 @dataclass(frozen=True)
@@ -58,6 +70,7 @@ class PairSample:
     phi: float  # [rad]
     L: float  # [m]
     alpha: float  # [rad]
+    ahead: Pose | None = None  # the robot ahead of the leader, when there is one
 
 
 def _distance(rng: np.random.Generator, classes: BearingClasses) -> float:
@@ -105,9 +118,10 @@ def follower_pose(rng: np.random.Generator, spec: WorldSpec) -> Pose:
 
 
 def sample_pair(rng: np.random.Generator, spec: WorldSpec, classes: BearingClasses, d: float,
-                target: int) -> PairSample:
+                target: int, ahead_share: float = AHEAD_SHARE) -> PairSample:
     """Follower and leader poses whose geometry aims at `target` (the label may still differ
-    when the leader turns out hidden)."""
+    when the leader turns out hidden), and for ahead_share of in-view targets a robot ahead
+    (ahead_share 0 draws nothing for it: the stream of a dataset without robots ahead)."""
     for _ in range(MAX_TRIES):
         f = follower_pose(rng, spec)
         phi, L = target_geometry(rng, classes, target)
@@ -120,8 +134,33 @@ def sample_pair(rng: np.random.Generator, spec: WorldSpec, classes: BearingClass
             continue
         leader = Pose(lx, ly, float(wrap_angle(rng.uniform(-math.pi, math.pi))))
         st = pair_state(leader, f, d)
-        return PairSample(f, leader, st.phi, st.L, st.alpha)
+        wanted = ahead_share > 0 and target < classes.n and rng.random() < ahead_share
+        ahead = robot_ahead(rng, spec, f, leader, d) if wanted else None
+        return PairSample(f, leader, st.phi, st.L, st.alpha, ahead)
     raise RuntimeError(f"world {spec.name}: no free leader position for class {target} in {MAX_TRIES} tries")
+
+
+def robot_ahead(rng: np.random.Generator, spec: WorldSpec, follower: Pose, leader: Pose, d: float) -> Pose | None:
+    """A pose for the leader's own leader (CHAIN_AHEAD from the leader) on free ground, inside
+    the world and at least 0.3 m farther from the follower's front point than the leader; None
+    when AHEAD_TRIES draws find none."""
+    a = CHAIN_AHEAD
+    fx, fy = front_point(follower, d)
+    near = math.hypot(leader.x - fx, leader.y - fy)
+    for _ in range(AHEAD_TRIES):
+        st = PairState(float(rng.uniform(*a.L_range_m)), float(rng.uniform(-a.alpha_amp_rad, a.alpha_amp_rad)),
+                       float(rng.uniform(-a.phi_amp_rad, a.phi_amp_rad)))
+        q = leader_pose_for(leader, st, d)
+        if (math.hypot(q.x, q.y) <= 0.85 * spec.extent_m and not spec.footprints.blocked(q.x, q.y, 0.15)
+                and math.hypot(q.x - fx, q.y - fy) >= near + 0.3):
+            return q
+    return None
+
+
+def absent_pose(follower: Pose) -> Pose:
+    """Where a dataset world keeps the robot ahead when an image has none: behind the camera."""
+    c, s = math.cos(follower.theta), math.sin(follower.theta)
+    return Pose(follower.x - HIDDEN_BEHIND_M * c, follower.y - HIDDEN_BEHIND_M * s, follower.theta)
 
 
 # ---- generation (one World per worker process) -------------------------------------------
@@ -130,32 +169,35 @@ _W: dict = {}
 
 
 def dataset_world(env: str, cfg: FovguardConfig) -> World:
-    """The world datasets are rendered in: leader and follower, at the MLP's render resolution."""
-    return World(env, cfg, 2, cfg.camera.mlp_width_px, cfg.camera.mlp_height_px)
+    """The world datasets are rendered in: robot ahead, leader and follower (AHEAD, LEADER,
+    FOLLOWER), at the MLP's render resolution."""
+    return World(env, cfg, 3, cfg.camera.mlp_width_px, cfg.camera.mlp_height_px)
 
 
-def _init_worker(env: str, cfg: FovguardConfig) -> None:
+def _init_worker(env: str, cfg: FovguardConfig, ahead_share: float) -> None:
     _W["world"] = dataset_world(env, cfg)
     _W["cfg"] = cfg
+    _W["ahead_share"] = ahead_share
     _W["classes"] = BearingClasses.from_config(cfg.camera, cfg.estimator)
 
 
 def labelled_renders(world: World, classes: BearingClasses, cfg: FovguardConfig, rng: np.random.Generator,
-                     targets: np.ndarray) -> Iterator[tuple[PairSample, RawImage, int]]:
+                     targets: np.ndarray,
+                     ahead_share: float = AHEAD_SHARE) -> Iterator[tuple[PairSample, RawImage, int]]:
     """For each target class: the sampled pair, the follower's raw render (its mask is truth)
     and the label (sim.world.min_visible_px decides visibility)."""
     need = min_visible_px(world.width, world.height)
     d = cfg.controller.d_m
     for target in targets:
-        smp = sample_pair(rng, world.spec, classes, d, int(target))
-        world.set_poses([smp.leader, smp.follower])
-        raw = world.render_raw(1)
-        visible = world.leader_pixels(1) >= need
+        smp = sample_pair(rng, world.spec, classes, d, int(target), ahead_share)
+        world.set_poses([smp.ahead or absent_pose(smp.follower), smp.leader, smp.follower])
+        raw = world.render_raw(FOLLOWER)
+        visible = world.leader_pixels(FOLLOWER) >= need
         yield smp, raw, classes.label(smp.phi, smp.L, visible)
 
 
 def render_chunk(world: World, classes: BearingClasses, cfg: FovguardConfig, rng: np.random.Generator,
-                 targets: np.ndarray) -> dict:
+                 targets: np.ndarray, ahead_share: float = AHEAD_SHARE) -> dict:
     """Render and label one image per target class; returns arrays and per-reason counts."""
     size = cfg.estimator.image_size_px
     n = len(targets)
@@ -163,8 +205,10 @@ def render_chunk(world: World, classes: BearingClasses, cfg: FovguardConfig, rng
     labels = np.empty(n, np.uint8)
     truth = {k: np.empty(n, np.float32) for k in ("phi", "L", "alpha")}
     reasons = dict.fromkeys(REASONS, 0)
-    for j, (smp, raw, label) in enumerate(labelled_renders(world, classes, cfg, rng, targets)):
+    ahead = 0
+    for j, (smp, raw, label) in enumerate(labelled_renders(world, classes, cfg, rng, targets, ahead_share)):
         labels[j] = label
+        ahead += smp.ahead is not None
         if label == classes.not_in_view:
             if abs(smp.phi) > classes.psi_max_rad:
                 reasons["out_of_angle"] += 1
@@ -174,7 +218,7 @@ def render_chunk(world: World, classes: BearingClasses, cfg: FovguardConfig, rng
                 reasons["hidden"] += 1
         images[j] = to_model_input(raw.rgb, size)
         truth["phi"][j], truth["L"][j], truth["alpha"][j] = smp.phi, smp.L, smp.alpha
-    return {"images": images, "labels": labels, "reasons": reasons, **truth}
+    return {"images": images, "labels": labels, "reasons": reasons, "robot_ahead": ahead, **truth}
 
 
 def chunk_targets(start: int, n: int, n_outputs: int, rng: np.random.Generator) -> np.ndarray:
@@ -193,24 +237,28 @@ def chunk_plan(seed: int, split: str, chunk: int, start: int, n: int,
     return rng, chunk_targets(start, n, n_outputs, rng)
 
 
-def _work(task: tuple[int, int, int, int, str, str]) -> tuple[int, int, str, list[int], dict]:
+def _work(task: tuple[int, int, int, int, str, str]) -> tuple[int, int, str, list[int], dict, int]:
     index, start, n, seed, split, out = task
     world, classes, cfg = _W["world"], _W["classes"], _W["cfg"]
     rng, targets = chunk_plan(seed, split, index, start, n, classes.n_outputs)
-    res = render_chunk(world, classes, cfg, rng, targets)
+    res = render_chunk(world, classes, cfg, rng, targets, _W["ahead_share"])
     name = write_shard(Path(out), index, res["images"], res["labels"], phi=res["phi"], L=res["L"], alpha=res["alpha"])
     counts = np.bincount(res["labels"], minlength=classes.n_outputs).tolist()
-    return index, n, name, counts, res["reasons"]
+    return index, n, name, counts, res["reasons"], res["robot_ahead"]
 
 
 def generate(env: str, n: int, split: str, seed: int, out: str | Path, cfg: FovguardConfig,
-             workers: int | None = None, progress: bool = True) -> dict:
-    """Generate n labelled images of world `env` into `out` (shards, then meta.json last);
-    returns the metadata. Output is identical whatever the number of workers."""
+             workers: int | None = None, progress: bool = True, ahead_share: float | None = None) -> dict:
+    """Generate n labelled images of world `env` into `out` (shards, then meta.json last), a robot
+    ahead tried for ahead_share (default AHEAD_SHARE) of the in-view targets; returns the metadata. Output is identical
+    whatever the number of workers."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     if n < 1:
         raise ValueError(f"n must be at least 1, got {n}")
+    ahead_share = AHEAD_SHARE if ahead_share is None else ahead_share
+    if not 0.0 <= ahead_share <= 1.0:
+        raise ValueError(f"the robot-ahead share must be in [0, 1], got {ahead_share}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
@@ -219,12 +267,14 @@ def generate(env: str, n: int, split: str, seed: int, out: str | Path, cfg: Fovg
     counts = np.zeros(classes.n_outputs, np.int64)
     reasons = dict.fromkeys(REASONS, 0)
     names: dict[int, str] = {}
+    ahead = 0
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(env, cfg)) as pool, \
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(env, cfg, ahead_share)) as pool, \
             tqdm(total=n, unit="img", desc=f"dataset {env}/{split}", disable=not progress) as bar:
-        for index, k_images, name, c, r in pool.imap_unordered(_work, tasks):
+        for index, k_images, name, c, r, a in pool.imap_unordered(_work, tasks):
             names[index] = name
+            ahead += a
             counts += np.asarray(c)
             for k in REASONS:
                 reasons[k] += r[k]
@@ -260,6 +310,7 @@ def generate(env: str, n: int, split: str, seed: int, out: str | Path, cfg: Fovg
                            f"pixels of it in the segmentation mask at {cam.mlp_width_px}x{cam.mlp_height_px}",
         "counts": counts.tolist(),
         "not_in_view_reasons": reasons,
+        "robot_ahead": {"share": ahead_share, "images": ahead},
         "shards": [names[k] for k in sorted(names)],
         "workers": workers,
         "seconds": round(seconds, 2),

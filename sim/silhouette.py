@@ -36,8 +36,9 @@ def centroid_class(raw: RawImage, leader_body: int, world: World, classes: Beari
     return classes.label(world.camera.bearing_of_column(float(cols.mean()) + 0.5))
 
 
-def render_plan(meta: dict, source: str | Path = "dataset meta.json") -> tuple[str, str, int, int]:
-    """(env, split, seed, n) that sim.dataset rendered the dataset of meta from; ValueError naming
+def render_plan(meta: dict, source: str | Path = "dataset meta.json") -> tuple[str, str, int, int, float]:
+    """(env, split, seed, n, robot-ahead share) that sim.dataset rendered the dataset of meta from (a
+    meta without robot_ahead is of the generator before robots ahead: share 0); ValueError naming
     `source` (the meta.json path) and the key when one is missing or not what `fovguard dataset` writes."""
     missing = [key for key in ("env", "split", "seed", "n") if key not in meta]
     if missing:
@@ -51,7 +52,11 @@ def render_plan(meta: dict, source: str | Path = "dataset meta.json") -> tuple[s
     for key, v in (("seed", seed), ("n", total)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ValueError(f"{source}: {key} is {v!r:.40}, expected a non-negative integer")
-    return env, split, seed, total
+    ahead = meta.get("robot_ahead", {"share": 0.0})
+    share = ahead.get("share") if isinstance(ahead, dict) else None
+    if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
+        raise ValueError(f"{source}: robot_ahead is {ahead!r:.60}, expected {{\"share\": a number in [0, 1], ...}}")
+    return env, split, seed, total, float(share)
 
 
 def silhouette_predictions(meta: dict, n: int, cfg: FovguardConfig, labels: np.ndarray, progress: bool = True,
@@ -60,7 +65,7 @@ def silhouette_predictions(meta: dict, n: int, cfg: FovguardConfig, labels: np.n
     split and seed; `source` names its meta.json in errors), whose stored labels are `labels`;
     raises ValueError when meta.json cannot be re-rendered or the re-rendered labels differ
     (the dataset was made with another configuration or code)."""
-    env, split, seed, total = render_plan(meta, source)
+    env, split, seed, total, share = render_plan(meta, source)
     from sim import dataset  # pybullet: after the check of meta.json
 
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
@@ -70,12 +75,12 @@ def silhouette_predictions(meta: dict, n: int, cfg: FovguardConfig, labels: np.n
         for chunk, start in enumerate(range(0, n, dataset.CHUNK)):
             rng, targets = dataset.chunk_plan(seed, split, chunk, start, min(dataset.CHUNK, total - start),
                                               classes.n_outputs)
-            renders = dataset.labelled_renders(world, classes, cfg, rng, targets[: n - start])
+            renders = dataset.labelled_renders(world, classes, cfg, rng, targets[: n - start], share)
             for j, (_, raw, label) in enumerate(renders, start):
                 if label != labels[j]:
                     raise ValueError(f"image {j} re-renders with label {label}, stored {labels[j]}: "
                                      "the dataset was made with another configuration or version")
                 pred[j] = label if label == classes.not_in_view else \
-                    centroid_class(raw, world.bodies[0], world, classes)
+                    centroid_class(raw, world.bodies[dataset.LEADER], world, classes)
                 bar.update()
     return pred

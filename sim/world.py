@@ -105,6 +105,10 @@ class World:
         self._poses: list[Pose] = []
         self.set_poses(start_poses(cfg, self.route, n_robots))
 
+    def reseed(self, seed: int) -> None:
+        """Restart the camera noise stream from `seed` (a drive then renders alike wherever it runs)."""
+        self.rng = np.random.default_rng(seed)
+
     @property
     def n_robots(self) -> int:
         return len(self.bodies)

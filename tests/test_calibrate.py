@@ -86,15 +86,16 @@ def test_calibration_drives_have_the_robot_ahead_in_the_followers_view():
 
 def test_calibrate_writes_a_file_for_its_model_that_the_chain_accepts(tmp_path, model):
     out = tmp_path / "m.cal.json"
-    r = fovguard("calibrate", "--model", model, "--drives", "1", "--frames", "90", "--seed", "7",
+    r = fovguard("calibrate", "--model", model, "--drives", "2", "--frames", "90", "--seed", "7",
                  "--alpha", "0.2", "--min-scores", "4", "--out", out)
     assert r.returncode == 0, r.stderr
     cal = load_calibration(out)
     assert cal.model_sha256 == file_sha256(model) and cal.alpha == 0.2
-    assert [(d.env, d.seeds, d.frames_per_drive) for d in cal.data] == [("oval", (7,), 90)]
+    assert [(d.env, d.seeds, d.frames_per_drive) for d in cal.data] == [("oval", (7, 8), 90)]
     assert sum(map(sum, cal.n)) == cal.data[0].scores > 0
     assert "wrote" in r.stdout and "q_phi" in r.stdout
-    cal.check_disjoint("oval", [8, 9])
+    assert "Warning" not in r.stderr, r.stderr  # the two drives ran on two workers, which exit cleanly
+    cal.check_disjoint("oval", [9, 10])
     k = fovguard("kinematic", "--robots", "2", "--calibration", out, "--out", tmp_path / "k")
     assert k.returncode == 0, k.stderr
 
@@ -113,3 +114,14 @@ def test_report_refuses_a_calibration_for_another_model_before_any_run(tmp_path,
     cal.write_text(json.dumps(calibration_doc(sha256="ef" * 32)))
     refused(["report", "--model", model, "--calibration", cal, "--quick", "--out", tmp_path / "r"], "another model")
     assert not (tmp_path / "r").exists()
+
+
+def test_scores_do_not_depend_on_the_number_of_workers(model):
+    """Drives spread over worker processes score exactly as in one process, in seed order."""
+    from deploy.calibrate import render_scores
+
+    one = render_scores(model, ["oval"], (5, 6, 7), 30, CFG, progress=False, workers=1)
+    two = render_scores(model, ["oval"], (5, 6, 7), 30, CFG, progress=False, workers=2)
+    assert one["oval"].keys() == two["oval"].keys() and len(one["oval"]["err_L"]) > 30
+    for k in one["oval"]:
+        assert np.array_equal(one["oval"][k], two["oval"][k], equal_nan=True), k

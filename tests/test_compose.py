@@ -58,7 +58,7 @@ def test_compose_file_validates_and_has_the_chain():
     assert s["sim"]["image"] == s["model"]["image"] == "fovguard:latest"
     assert s["sim"]["build"]["args"]["BASE_IMAGE"] == "python:3.11-slim"
     assert s["sim"]["build"]["args"]["TORCH_INDEX_URL"] == "https://download.pytorch.org/whl/cpu"
-    assert "--n 28000" in s["model"]["command"][0] and "--epochs 10" in s["model"]["command"][0]
+    assert "--n 42000" in s["model"]["command"][0] and "--epochs 13" in s["model"]["command"][0]  # make demo's recipe
     assert s["sim"]["command"][s["sim"]["command"].index("--duration") + 1] == "70"  # the stage schedule
     assert "runs" in cfg["volumes"] and "models" in cfg["volumes"]
 

@@ -182,30 +182,63 @@ def test_redetection_continues_the_last_range_when_two_robots_stand_in_line():
 
 def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery_behind_it():
     """The leader at 1 m is measured; the next frames it stands inside the camera's minimum depth (its pixels
-    have no depth) and a robot-sized object 5 m further stands at the same bearing. The MLP sees the leader all
-    along, and it cannot have moved 5 m in a few frames: no range, where the old re-detection gave ~6 m (a
-    calibration drive scored a 5.5 m error over 6 s)."""
+    have no depth, nor has the ground it hides) and a robot-sized object 5 m further stands beside it, inside
+    the strip. The MLP sees the leader all along, and it cannot have moved 5 m in a few frames: no range, where
+    the old re-detection gave ~6 m (a calibration drive scored a 5.5 m error over 6 s). Had the MLP lost the
+    leader in between, the object is still refused while something too near to range stands at the MLP's
+    bearing (a chain drive took the robot ahead for a leader at 0.7 m); once the ground shows there, it is taken."""
     cam_cfg = CFG.camera
     w, h = cam_cfg.width_px, cam_cfg.height_px
     cam = Intrinsics.for_frame(cam_cfg, w, h)
     rgb = np.random.default_rng(0).integers(0, 255, (h, w, 3), dtype=np.uint8)
 
-    def block(depth: np.ndarray, z: float) -> None:  # a robot-sized object z [m] ahead, on the optical axis
-        bw, bh = cam.f * CFG.perception.leader_width_m / z, cam.f * CFG.perception.leader_height_m / z
-        rows = slice(int(h / 2 - bh / 2), int(h / 2 + bh / 2))
-        depth[rows, int(w / 2 - bw / 2):int(w / 2 + bw / 2)] = z
+    def ground() -> np.ndarray:  # the flat ground's depth, NaN outside [D_min, D_max] (and for the sky)
+        rows = np.arange(h) + 0.5 - h / 2
+        with np.errstate(divide="ignore"):
+            z = np.where(rows > 0, cam.f * cam.mount_height_m / rows, np.nan)
+        z[(z < cam_cfg.depth_min_m) | (z > cam_cfg.depth_max_m)] = np.nan
+        return np.repeat(z[:, None], w, axis=1).astype(np.float32)
 
-    near = np.full((h, w), np.nan, np.float32)
+    def block(depth: np.ndarray, z: float, u: float = w / 2) -> None:  # a robot-sized object z [m] away at column u
+        bw, bh = cam.f * CFG.perception.leader_width_m / z, cam.f * CFG.perception.leader_height_m / z
+        foot = int(h / 2 + cam.f * cam.mount_height_m / z)
+        depth[int(foot - bh):foot, int(u - bw / 2):int(u + bw / 2)] = z
+
+    near = ground()
     block(near, 1.0)
-    behind = np.full((h, w), np.nan, np.float32)
-    block(behind, 6.0)
-    behind[:, np.abs(np.arange(w) - w / 2) < 0.3 * w] = np.nan  # the leader, too close to measure, hides the centre...
-    block_cols = slice(int(w / 2 + 0.3 * w), int(w / 2 + 0.3 * w) + 8)
-    behind[int(h / 2 - 4):int(h / 2 + 4), block_cols] = 6.0  # ...and the object shows beside it, inside the strip
+    behind = ground()
+    beside = w / 2 + 0.3 * w + 4
+    block(behind, 6.0, beside)  # the object shows beside the leader, inside the strip
+    behind[int(h / 2) - 30:, np.abs(np.arange(w) - w / 2) < 0.3 * w] = np.nan  # the leader, too close to measure
     est = DistanceEstimator(cam_cfg, CFG.perception, strip_rad=1.0)
     first = est.update(rgb, near, 0.0)
     assert first.status == "reinit" and abs(first.L - 1.1) < 0.05
     later = [est.update(rgb, behind, 0.0) for _ in range(10)]
     assert all(math.isnan(r.L) for r in later), [(r.status, r.L) for r in later]
-    est.seen_since = False  # had the MLP lost the leader in between, the object could be it: taken
-    assert est.update(rgb, behind, 0.0).L > 5.5
+    est.seen_since = False  # the MLP lost the leader in between: the object could be it...
+    assert math.isnan(est.update(rgb, behind, 0.0).L)  # ...but not while something too near stands at the bearing
+    clear = ground()
+    block(clear, 6.0, beside)
+    assert est.update(rgb, clear, 0.0).L > 5.5
+
+
+def test_a_box_seen_between_the_wheels_of_a_too_near_leader_is_not_the_leader():
+    """seen_through: a robot-sized box with ground in front of it is an object on the ground; the same box
+    with no depth below it (a leader closer than D_min covers that ground) is seen past something nearer."""
+    from agents.perception.distance import seen_through
+
+    cam_cfg = CFG.camera
+    w, h = cam_cfg.width_px, cam_cfg.height_px
+    cam = Intrinsics.for_frame(cam_cfg, w, h)
+    rows = np.arange(h) + 0.5 - h / 2
+    with np.errstate(divide="ignore"):
+        z = np.where(rows > 0, cam.f * cam.mount_height_m / rows, np.nan)
+    z[(z < cam_cfg.depth_min_m) | (z > cam_cfg.depth_max_m)] = np.nan
+    depth = np.repeat(z[:, None], w, axis=1).astype(np.float32)
+    foot = int(h / 2 + cam.f * cam.mount_height_m / 2.3)
+    box = (70, foot - 9, 76, foot)
+    depth[box[1]:box[3], box[0]:box[2]] = 2.3
+    args = (depth, (box[0], box[2]), box[3], cam, cam_cfg.depth_min_m, CFG.perception.seen_through_share)
+    assert not seen_through(*args)
+    depth[box[3]:, 60:90] = np.nan  # a leader at 0.5 m between the camera and that ground
+    assert seen_through(*args)

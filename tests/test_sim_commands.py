@@ -22,6 +22,12 @@ def test_dataset_rejects_bad_input_with_one_line(tmp_path, capsys):
     with pytest.raises(SystemExit) as ex:
         main(["dataset", "--env", "moon", "--n", "5", "--split", "train", "--out", str(tmp_path)])
     assert ex.value.code == 2
+    capsys.readouterr()
+    for share in ("1.5", "-0.1", "nan"):
+        assert main(["dataset", "--env", "oval", "--n", "5", "--split", "train", "--robot-ahead-share", share,
+                     "--out", str(tmp_path / "new")]) == 2
+        err = capsys.readouterr().err
+        assert "--robot-ahead-share must be in [0, 1]" in err and err.strip().count("\n") == 0
 
 
 def test_snapshot_writes_both_pngs(tmp_path):

@@ -65,6 +65,40 @@ def test_sampler_keeps_robots_out_of_scenery_and_prefers_near_distances(world):
     assert 0.55 < np.mean(Ls <= 4.0) < 0.75  # 65 % in [0.6, 4] m, the rest in [4, 8] m
 
 
+def test_robot_ahead_stands_as_in_a_chain_behind_the_leader_and_only_for_in_view_targets(world):
+    """About half of the in-view targets get a robot ahead: on free ground, at the chain's pair
+    state from the leader and farther from the follower than the leader (so it never hides it);
+    not-in-view targets never get one. Rendered, both robots are often in view and the label
+    counts the leader's pixels only."""
+    rng = np.random.default_rng(2)
+    a = ds.CHAIN_AHEAD
+    with_ahead, both_seen = [], 0
+    with ds.dataset_world("oval", CFG) as w3:
+        for k in range(400):
+            target = k % CLASSES.n_outputs
+            smp = ds.sample_pair(rng, world.spec, CLASSES, D, target)
+            if target == CLASSES.not_in_view:
+                assert smp.ahead is None
+                continue
+            with_ahead.append(smp.ahead is not None)
+            if smp.ahead is None:
+                continue
+            q = smp.ahead
+            assert not world.spec.footprints.blocked(q.x, q.y, 0.15)
+            st = pair_state(q, smp.leader, D)
+            assert a.L_range_m[0] - 1e-9 <= st.L <= a.L_range_m[1] + 1e-9 and abs(st.phi) <= a.phi_amp_rad + 1e-9
+            assert pair_state(q, smp.follower, D).L >= smp.L + 0.3 - 1e-9
+            if len(with_ahead) % 8 == 0:
+                w3.set_poses([q, smp.leader, smp.follower])
+                raw = w3.render_raw(ds.FOLLOWER)
+                ahead_px = np.count_nonzero(raw.seg == w3.bodies[ds.AHEAD])
+                both_seen += ahead_px > 0 and w3.leader_pixels(ds.FOLLOWER) > 0
+                assert w3.leader_pixels(ds.FOLLOWER) == np.count_nonzero(raw.seg == w3.bodies[ds.LEADER])
+    share = np.mean(with_ahead)
+    assert 0.4 < share < ds.AHEAD_SHARE
+    assert both_seen >= 3
+
+
 def test_hidden_leader_is_not_in_view(world):
     """A leader behind the outer wall, in angle and depth range, is labelled not in view."""
     route = world.route
@@ -103,7 +137,7 @@ def test_generated_dataset_is_labelled_deterministic_and_compact(tmp_path, monke
     assert sum(meta["not_in_view_reasons"].values()) == meta["counts"][nv] >= n // 22
 
     # Chunk 1 re-rendered in this process is identical to what the pool wrote.
-    with World("oval", CFG, 2, CFG.camera.mlp_width_px, CFG.camera.mlp_height_px) as w:
+    with ds.dataset_world("oval", CFG) as w:
         rng = np.random.default_rng(ds.chunk_seed(7, "train", 1))
         res = ds.render_chunk(w, CLASSES, CFG, rng, ds.chunk_targets(22, 22, CLASSES.n_outputs, rng))
     assert np.array_equal(res["images"], data.images[22:44]) and np.array_equal(res["labels"], data.labels[22:44])
@@ -160,3 +194,18 @@ def test_silhouette_bound_re_renders_the_dataset_and_classifies_from_the_true_ma
         silhouette_predictions(meta, j + 1, CFG, wrong, progress=False)
     with pytest.raises(ValueError, match="lacks its env, split, seed or n"):
         silhouette_predictions({k: v for k, v in meta.items() if k != "seed"}, 5, CFG, data.labels, progress=False)
+    with pytest.raises(ValueError, match="robot_ahead is"):
+        silhouette_predictions({**meta, "robot_ahead": {"share": 2}}, 5, CFG, data.labels, progress=False)
+
+
+def test_a_dataset_without_robots_ahead_is_one_robot_images_and_its_meta_says_so(tmp_path):
+    """--robot-ahead-share 0 renders leader and follower only (what datasets were before robots ahead; a
+    meta.json without the key re-renders that way), the default puts one in about half of the in-view images."""
+    from sim.silhouette import render_plan
+
+    meta0 = ds.generate("oval", 44, "test", 3, tmp_path / "zero", CFG, workers=1, progress=False, ahead_share=0.0)
+    meta = ds.generate("oval", 44, "test", 3, tmp_path / "default", CFG, workers=1, progress=False)
+    assert meta0["robot_ahead"] == {"share": 0.0, "images": 0}
+    assert meta["robot_ahead"]["share"] == ds.AHEAD_SHARE and 10 <= meta["robot_ahead"]["images"] <= 34
+    assert render_plan(meta0)[4] == 0.0 and render_plan(meta)[4] == ds.AHEAD_SHARE
+    assert render_plan({k: v for k, v in meta.items() if k != "robot_ahead"})[4] == 0.0

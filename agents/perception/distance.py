@@ -24,7 +24,11 @@ whose pixel size fits a robot at its range becomes the box (within redetect_memo
 the last measurement, the one whose range continues it is preferred; while the MLP has seen the leader
 in every frame since the last range, a candidate further from it than max_jump_m + max_range_rate_mps x
 the time since is refused: the leader cannot have got there, and a leader closer than the camera's
-minimum depth otherwise gave way to the scenery behind it). A track is dropped, and reported,
+minimum depth otherwise gave way to the scenery behind it). Nor may a box be one seen past something
+closer than the minimum depth (seen_through: no depth on the ground in front of it), and while such a
+thing stands at the MLP's bearing only a box holding that bearing may be the leader: a leader too
+close to range otherwise gave way to the robot ahead of it, beside it or between its wheels. A track
+is dropped, and reported,
 when CSRT fails, the box leaves the frame, the inner box has too few depth pixels, the range
 leaves [D_min, D_max] or jumps by more than max_jump_m, the box's size does not fit a robot
 at that range, the box disagrees with the MLP bearing, or the MLP has seen no leader for
@@ -118,6 +122,19 @@ def _size_fits(box: Box, range_m: float, cam: Intrinsics, pc: PerceptionConfig) 
     return w_lo - 2 <= w <= w_hi + 3 and h_lo - 2 <= h <= h_hi + 3
 
 
+def seen_through(depth: np.ndarray, cols: tuple[int, int], top_row: int, cam: Intrinsics, depth_min_m: float,
+                 share: float) -> bool:
+    """Does something closer than the camera's minimum depth [m] stand in columns cols = (u0, u1),
+    below top_row? The ground in front of the camera, out to depth_min_m, has valid depth, and so has
+    anything standing on it within range; when more than `share` of the pixels from top_row down to
+    the row of the ground at depth_min_m have none, an object nearer than the camera can measure
+    covers them. In a chain that is a leader too close to range, with the robot ahead of it beside
+    it or showing through between its wheels: that robot must not be taken for it."""
+    row_min = math.floor(cam.height / 2.0 + cam.f * cam.mount_height_m / depth_min_m)  # ground at depth_min_m
+    band = depth[max(top_row, 0):min(row_min, cam.height), max(cols[0], 0):min(cols[1], cam.width)]
+    return band.size > 0 and float(np.mean(np.isnan(band))) > share
+
+
 def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: PerceptionConfig,
                   depth_range: tuple[float, float], strip_rad: float, expect_range_m: float = math.nan) -> Box | None:
     """Box of the robot-sized object standing near bearing phi_hint [rad], from depth alone.
@@ -130,6 +147,10 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
         mask = (height > pc.ground_clearance_m) & (height < 1.3 * pc.leader_height_m)
         mask &= (depth >= depth_range[0]) & (depth <= depth_range[1])
     u = cam.column_of_bearing(phi_hint)
+    # Is what the MLP sees at that bearing closer than the camera can range? Then only a box that
+    # holds the bearing (the measurable part of that near object) may be it, never one beside it.
+    too_near = seen_through(depth, (round(u) - 1, round(u) + 2), math.ceil(cam.height / 2.0), cam, depth_range[0],
+                            pc.seen_through_share)
     u0 = int(max(0, math.floor(cam.column_of_bearing(min(phi_hint + strip_rad, 1.55)))))
     u1 = int(min(cam.width, math.ceil(cam.column_of_bearing(max(phi_hint - strip_rad, -1.55)))))
     if u1 <= u0:
@@ -159,7 +180,8 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
             box = (int(x), int(y), int(x + w), int(y + h))
             # range of the box, as the depth step will measure it (face offset removed)
             rng_m = float(np.median(depth[lab == c])) * math.sqrt(1 + ((cam.width / 2 - (x + w / 2)) / cam.f) ** 2)
-            if not _size_fits(box, rng_m, cam, pc):
+            if not _size_fits(box, rng_m, cam, pc) or (too_near and not box[0] <= u < box[2]) \
+                    or seen_through(depth, (box[0], box[2]), box[3], cam, depth_range[0], pc.seen_through_share):
                 continue
             score = abs((x + w / 2.0) - u) / max(w, 1.0) + 0.05 * rng_m
             if math.isfinite(expect_range_m):
@@ -267,7 +289,7 @@ class DistanceEstimator:
     def _drop(self) -> None:
         self.tracker, self.misses = None, 0
 
-    def _check(self, box: Box, L: float, cam: Intrinsics, phi_hint: float) -> str:
+    def _check(self, box: Box, L: float, cam: Intrinsics, phi_hint: float, depth: np.ndarray) -> str:
         """'ok' or why the measurement is not believable."""
         if not math.isfinite(L):
             return "no_depth"
@@ -276,6 +298,8 @@ class DistanceEstimator:
         if self.tracker is not None and abs(L - self.recent_L) > self.pc.max_jump_m:  # a held track jumped
             return "implausible"
         if not _size_fits(box, L - self.pc.leader_face_offset_m, cam, self.pc):
+            return "implausible"
+        if seen_through(depth, (box[0], box[2]), box[3], cam, self.depth_range[0], self.pc.seen_through_share):
             return "implausible"
         if math.isfinite(phi_hint):
             b0, b1 = cam.bearing_of_column(box[2]), cam.bearing_of_column(box[0])
@@ -328,7 +352,7 @@ class DistanceEstimator:
                 t0 = time.perf_counter()
                 L, _ = box_range(depth, box, cam, self.pc)
                 t_depth += time.perf_counter() - t0
-                verdict = self._check(box, L, cam, phi_hint)
+                verdict = self._check(box, L, cam, phi_hint, depth)
                 if verdict == "ok":
                     self._measured(L)
                     return DistanceReading(L, box, "ok", 1e3 * t_track, 1e3 * t_depth)
@@ -344,7 +368,7 @@ class DistanceEstimator:
         t0 = time.perf_counter()
         L, _ = box_range(depth, box, cam, self.pc)
         t_depth += time.perf_counter() - t0
-        verdict = self._check(box, L, cam, phi_hint)
+        verdict = self._check(box, L, cam, phi_hint, depth)
         if verdict == "ok" and self._unreachable(L):
             verdict = "implausible"
         if verdict != "ok":  # no_depth | implausible

@@ -7,7 +7,7 @@ import argparse
 from common.config import load_config
 from deploy.cli import UsageError
 from deploy.errors import out_file
-from deploy.run_config import DRIVES, add_drive_arguments
+from deploy.run_config import CALIBRATION_SEED, DRIVES, add_drive_arguments
 from sim.worlds import ENVS
 
 NAME = "calibrate"
@@ -17,7 +17,7 @@ HELP = ("conformal safety margins for a model: render drives with ground truth, 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="model file from `fovguard train`")
-    add_drive_arguments(p, ENVS, "world to drive in (the scores of all are pooled)", DRIVES, 1000,
+    add_drive_arguments(p, ENVS, "world to drive in (the scores of all are pooled)", DRIVES, CALIBRATION_SEED,
                         "test drives must use others")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage: each bin covers 1 - alpha of its errors")
     p.add_argument("--min-scores", type=int, default=50, help="a bin with fewer scores is pooled with a neighbour")

@@ -10,7 +10,7 @@ from common.calibration import CalibrationError, load_checked
 from common.config import load_config
 from deploy.cli import UsageError
 from deploy.errors import out_dir
-from deploy.run_config import DRIVES, add_drive_arguments
+from deploy.run_config import DRIVES, TEST_SEED, add_drive_arguments
 from sim.worlds import ENVS
 
 NAME = "coverage"
@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", action="append", required=True, metavar="PATH",
                    help="calibration from `fovguard calibrate` (repeatable: each is judged on the same drives, "
                    "side by side)")
-    add_drive_arguments(p, ENVS, "world of the test drives", DRIVES, 2000, "refused where a calibration used them")
+    add_drive_arguments(p, ENVS, "world of the test drives", DRIVES, TEST_SEED, "refused where a calibration used them")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--config", help="TOML config the calibrations were made with (defaults when omitted)")
 

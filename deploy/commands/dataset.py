@@ -25,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--config", help="TOML config file (defaults when omitted)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--robot-ahead-share", type=float, default=None,
+                   help="share of in-view targets rendered with a robot ahead of the leader, as in a chain "
+                        "(default sim.dataset.AHEAD_SHARE: about half of the in-view images get one; "
+                        "0: leader and follower only)")
     p.add_argument("--force", action="store_true", help="replace a dataset already in --out")
 
 
@@ -55,6 +59,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--seed must be non-negative, got {args.seed}")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    share = args.robot_ahead_share
+    if share is not None and not 0.0 <= share <= 1.0:  # also refuses nan
+        raise UsageError(f"--robot-ahead-share must be in [0, 1], got {args.robot_ahead_share}")
     cfg = load_config(args.config)
     out = out_dir(args.out)
     old = sorted(out.glob("shard-*.npz")) + [f for f in (out / "meta.json", out / "preview.png") if f.exists()]
@@ -64,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     for f in old:
         f.unlink()
-    meta = generate(args.env, args.n, args.split, args.seed, out, cfg, workers=args.workers)
+    meta = generate(args.env, args.n, args.split, args.seed, out, cfg, workers=args.workers, ahead_share=share)
     size_mb = sum(f.stat().st_size for f in out.glob("shard-*.npz")) / 1e6
     print(f"wrote {meta['n']} images ({args.env}/{args.split}, seed {args.seed}) to {out} in {meta['seconds']:.1f} s "
           f"({meta['n'] / meta['seconds']:.0f} img/s, {size_mb:.0f} MB); counts per class: {meta['counts']}; "
