@@ -180,6 +180,15 @@ def test_redetection_continues_the_last_range_when_two_robots_stand_in_line():
         assert abs(ranges[1.6] - 1.6) < 0.15 and abs(ranges[3.2] - 3.2) < 0.2, ranges
 
 
+def ground_depth(cam: Intrinsics) -> np.ndarray:
+    """A frame of the flat ground alone: its depth per row, NaN outside [D_min, D_max] and for the sky."""
+    rows = np.arange(cam.height) + 0.5 - cam.height / 2
+    with np.errstate(divide="ignore"):
+        z = np.where(rows > 0, cam.f * cam.mount_height_m / rows, np.nan)
+    z[(z < CFG.camera.depth_min_m) | (z > CFG.camera.depth_max_m)] = np.nan
+    return np.repeat(z[:, None], cam.width, axis=1).astype(np.float32)
+
+
 def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery_behind_it():
     """The leader at 1 m is measured; the next frames it stands inside the camera's minimum depth (its pixels
     have no depth, nor has the ground it hides) and a robot-sized object 5 m further stands beside it, inside
@@ -192,12 +201,8 @@ def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery
     cam = Intrinsics.for_frame(cam_cfg, w, h)
     rgb = np.random.default_rng(0).integers(0, 255, (h, w, 3), dtype=np.uint8)
 
-    def ground() -> np.ndarray:  # the flat ground's depth, NaN outside [D_min, D_max] (and for the sky)
-        rows = np.arange(h) + 0.5 - h / 2
-        with np.errstate(divide="ignore"):
-            z = np.where(rows > 0, cam.f * cam.mount_height_m / rows, np.nan)
-        z[(z < cam_cfg.depth_min_m) | (z > cam_cfg.depth_max_m)] = np.nan
-        return np.repeat(z[:, None], w, axis=1).astype(np.float32)
+    def ground() -> np.ndarray:
+        return ground_depth(cam)
 
     def block(depth: np.ndarray, z: float, u: float = w / 2) -> None:  # a robot-sized object z [m] away at column u
         bw, bh = cam.f * CFG.perception.leader_width_m / z, cam.f * CFG.perception.leader_height_m / z
@@ -230,11 +235,7 @@ def test_a_box_seen_between_the_wheels_of_a_too_near_leader_is_not_the_leader():
     cam_cfg = CFG.camera
     w, h = cam_cfg.width_px, cam_cfg.height_px
     cam = Intrinsics.for_frame(cam_cfg, w, h)
-    rows = np.arange(h) + 0.5 - h / 2
-    with np.errstate(divide="ignore"):
-        z = np.where(rows > 0, cam.f * cam.mount_height_m / rows, np.nan)
-    z[(z < cam_cfg.depth_min_m) | (z > cam_cfg.depth_max_m)] = np.nan
-    depth = np.repeat(z[:, None], w, axis=1).astype(np.float32)
+    depth = ground_depth(cam)
     foot = int(h / 2 + cam.f * cam.mount_height_m / 2.3)
     box = (70, foot - 9, 76, foot)
     depth[box[1]:box[3], box[0]:box[2]] = 2.3
