@@ -211,6 +211,10 @@ class PerceptionConfig(_Model):
         0.5, gt=0.0, le=1.0, description="a box whose ground in front has more than this share without depth is "
         "seen past something closer than the camera's minimum depth")
     max_jump_m: float = Field(0.5, gt=0.0, le=10.0, description="larger frame-to-frame change of L = implausible")
+    nearer_per_m: float = Field(
+        0.3, ge=0.0, le=10.0, description="detection prefers the nearer of robot-sized boxes by this much per metre "
+        "of range [box widths of offset from the MLP's bearing]: in a chain the leader stands in front of the robot "
+        "it follows, and at long range both are a few pixels wide")
     bearing_tol_classes: float = Field(3.0, gt=0.0, le=50.0, description="tracker box vs MLP bearing tolerance")
     lost_after_frames: int = Field(3, ge=1, le=1000, description="consecutive not-in-view frames that drop the track")
     redetect_memory_frames: int = Field(

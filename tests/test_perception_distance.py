@@ -189,6 +189,29 @@ def ground_depth(cam: Intrinsics) -> np.ndarray:
     return np.repeat(z[:, None], cam.width, axis=1).astype(np.float32)
 
 
+def robot_block(depth: np.ndarray, cam: Intrinsics, z: float, u: float) -> None:
+    """Paint a robot-sized object standing on the ground z [m] ahead, centred on column u, into depth."""
+    bw, bh = cam.f * CFG.perception.leader_width_m / z, cam.f * CFG.perception.leader_height_m / z
+    foot = int(cam.height / 2 + cam.f * cam.mount_height_m / z)
+    depth[int(foot - bh):foot, int(u - bw / 2):int(u + bw / 2)] = z
+
+
+def test_detection_takes_the_nearer_of_two_far_robots_when_the_bearing_sits_between_them():
+    """At long range the leader and the robot ahead of it are a few pixels wide and the MLP's class centre
+    can sit nearer the robot ahead. The leader always stands in front of the robot it follows: with no range
+    to continue, the nearer box is taken (with a preference of 0.05 per metre a drive tracked the robot ahead
+    at 4-8 m)."""
+    cam = Intrinsics.for_frame(CFG.camera, CFG.camera.width_px, CFG.camera.height_px)
+    depth = ground_depth(cam)
+    robot_block(depth, cam, 5.0, 70.0)  # the leader
+    robot_block(depth, cam, 6.6, 86.0)  # the robot ahead, 1.6 m further
+    u_hint = 80.0  # 1.6 leader widths from the leader, 1.3 widths of the robot ahead from it
+    box = detect_leader(depth, cam.bearing_of_column(u_hint), cam, CFG.perception,
+                        (CFG.camera.depth_min_m, CFG.camera.depth_max_m), STRIP)
+    assert box is not None and box[0] <= 70 < box[2], box
+    assert box_range(depth, box, cam, CFG.perception)[0] < 5.5  # the leader's L, not the robot ahead's 6.7 m
+
+
 def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery_behind_it():
     """The leader at 1 m is measured; the next frames it stands inside the camera's minimum depth (its pixels
     have no depth, nor has the ground it hides) and a robot-sized object 5 m further stands beside it, inside
@@ -204,16 +227,11 @@ def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery
     def ground() -> np.ndarray:
         return ground_depth(cam)
 
-    def block(depth: np.ndarray, z: float, u: float = w / 2) -> None:  # a robot-sized object z [m] away at column u
-        bw, bh = cam.f * CFG.perception.leader_width_m / z, cam.f * CFG.perception.leader_height_m / z
-        foot = int(h / 2 + cam.f * cam.mount_height_m / z)
-        depth[int(foot - bh):foot, int(u - bw / 2):int(u + bw / 2)] = z
-
     near = ground()
-    block(near, 1.0)
+    robot_block(near, cam, 1.0, w / 2)
     behind = ground()
     beside = w / 2 + 0.3 * w + 4
-    block(behind, 6.0, beside)  # the object shows beside the leader, inside the strip
+    robot_block(behind, cam, 6.0, beside)  # the object shows beside the leader, inside the strip
     behind[int(h / 2) - 30:, np.abs(np.arange(w) - w / 2) < 0.3 * w] = np.nan  # the leader, too close to measure
     est = DistanceEstimator(cam_cfg, CFG.perception, strip_rad=1.0)
     first = est.update(rgb, near, 0.0)
@@ -223,7 +241,7 @@ def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery
     est.seen_since = False  # the MLP lost the leader in between: the object could be it...
     assert math.isnan(est.update(rgb, behind, 0.0).L)  # ...but not while something too near stands at the bearing
     clear = ground()
-    block(clear, 6.0, beside)
+    robot_block(clear, cam, 6.0, beside)
     assert est.update(rgb, clear, 0.0).L > 5.5
 
 

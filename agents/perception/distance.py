@@ -183,7 +183,7 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
             if not _size_fits(box, rng_m, cam, pc) or (too_near and not box[0] <= u < box[2]) \
                     or seen_through(depth, (box[0], box[2]), box[3], cam, depth_range[0], pc.seen_through_share):
                 continue
-            score = abs((x + w / 2.0) - u) / max(w, 1.0) + 0.05 * rng_m
+            score = abs((x + w / 2.0) - u) / max(w, 1.0) + pc.nearer_per_m * rng_m
             if math.isfinite(expect_range_m):
                 score += abs(rng_m - expect_range_m) / pc.max_jump_m
             if score < best_score:
