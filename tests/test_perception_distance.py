@@ -104,7 +104,9 @@ def test_tracks_leader_and_reports_loss(oval_world):
     # and comes back: re-initialised from the bearing hint and the depth image, then tracked
     after = np.arange(len(gone)) > np.flatnonzero(gone)[-1]
     assert "reinit" in set(r["status"][after])
-    assert np.mean(r["status"][after] == "ok") > 0.8
+    assert np.mean(np.isin(r["status"][after], ("ok", "too_near"))) > 0.8
+    near = r["status"] == "too_near"  # the drive ends at 0.70 m, the leader's face at the camera's minimum depth
+    assert np.all(np.abs(r["L_raw"][near] - r["L"][near]) < 0.05)
 
 
 def test_scaled_tracker_is_csrt_on_the_enlarged_frame_in_frame_pixels(oval_world):
@@ -212,37 +214,46 @@ def test_detection_takes_the_nearer_of_two_far_robots_when_the_bearing_sits_betw
     assert box_range(depth, box, cam, CFG.perception)[0] < 5.5  # the leader's L, not the robot ahead's 6.7 m
 
 
-def test_a_leader_closer_than_the_minimum_depth_does_not_give_way_to_the_scenery_behind_it():
+def test_a_leader_closer_than_the_minimum_depth_reads_the_bound_not_the_scenery_behind_it():
     """The leader at 1 m is measured; the next frames it stands inside the camera's minimum depth (its pixels
     have no depth, nor has the ground it hides) and a robot-sized object 5 m further stands beside it, inside
-    the strip. The MLP sees the leader all along, and it cannot have moved 5 m in a few frames: no range, where
-    the old re-detection gave ~6 m (a calibration drive scored a 5.5 m error over 6 s). Had the MLP lost the
-    leader in between, the object is still refused while something too near to range stands at the MLP's
-    bearing (a chain drive took the robot ahead for a leader at 0.7 m); once the ground shows there, it is taken."""
+    the strip. While the MLP sees the leader at a bearing where the camera cannot range, the reading is the
+    largest L such a leader can have (its face at D_min: 0.7 m ahead), status too_near, never the object
+    (the old re-detection gave ~6 m: a calibration drive scored a 5.5 m error over 6 s; a chain drive took the
+    robot ahead for a leader at 0.7 m), also when the MLP lost the leader in between; once the ground shows
+    at the bearing, the object is taken, but not a frame after a reading of 0.7 m."""
     cam_cfg = CFG.camera
     w, h = cam_cfg.width_px, cam_cfg.height_px
     cam = Intrinsics.for_frame(cam_cfg, w, h)
     rgb = np.random.default_rng(0).integers(0, 255, (h, w, 3), dtype=np.uint8)
-
-    def ground() -> np.ndarray:
-        return ground_depth(cam)
-
-    near = ground()
+    near = ground_depth(cam)
     robot_block(near, cam, 1.0, w / 2)
-    behind = ground()
+    behind = ground_depth(cam)
     beside = w / 2 + 0.3 * w + 4
     robot_block(behind, cam, 6.0, beside)  # the object shows beside the leader, inside the strip
     behind[int(h / 2) - 30:, np.abs(np.arange(w) - w / 2) < 0.3 * w] = np.nan  # the leader, too close to measure
     est = DistanceEstimator(cam_cfg, CFG.perception, strip_rad=1.0)
     first = est.update(rgb, near, 0.0)
     assert first.status == "reinit" and abs(first.L - 1.1) < 0.05
+    bound = cam_cfg.depth_min_m + CFG.perception.leader_face_offset_m
     later = [est.update(rgb, behind, 0.0) for _ in range(10)]
-    assert all(math.isnan(r.L) for r in later), [(r.status, r.L) for r in later]
+    assert all(r.status == "too_near" and r.L == pytest.approx(bound) for r in later), [(r.status, r.L) for r in later]
     est.seen_since = False  # the MLP lost the leader in between: the object could be it...
-    assert math.isnan(est.update(rgb, behind, 0.0).L)  # ...but not while something too near stands at the bearing
-    clear = ground()
+    assert est.update(rgb, behind, 0.0).status == "too_near"  # ...but not while something too near stands there
+    clear = ground_depth(cam)
     robot_block(clear, cam, 6.0, beside)
+    assert est.update(rgb, clear, 0.0).status == "implausible"  # the leader at 0.7 m cannot be 6 m away a frame on
+    est.seen_since = False
     assert est.update(rgb, clear, 0.0).L > 5.5
+
+
+def test_the_too_near_bound_grows_off_axis():
+    """Depth is along the optical axis: a face at D_min off axis by phi is D_min / cos(phi) away."""
+    from agents.perception.distance import too_near_bound
+
+    assert too_near_bound(0.0, 0.6, 0.1) == pytest.approx(0.7)
+    assert too_near_bound(0.5, 0.6, 0.1) == pytest.approx(0.6 / math.cos(0.5) + 0.1)
+    assert too_near_bound(-0.5, 0.6, 0.1) == too_near_bound(0.5, 0.6, 0.1)
 
 
 def test_a_box_seen_between_the_wheels_of_a_too_near_leader_is_not_the_leader():

@@ -135,6 +135,19 @@ def seen_through(depth: np.ndarray, cols: tuple[int, int], top_row: int, cam: In
     return band.size > 0 and float(np.mean(np.isnan(band))) > share
 
 
+def too_near_at(depth: np.ndarray, phi: float, cam: Intrinsics, depth_min_m: float, share: float) -> bool:
+    """Does something closer than the camera's minimum depth [m] stand at bearing phi [rad]: seen_through
+    of the three columns at phi from the horizon down?"""
+    u = round(cam.column_of_bearing(phi))
+    return seen_through(depth, (u - 1, u + 2), math.ceil(cam.height / 2.0), cam, depth_min_m, share)
+
+
+def too_near_bound(phi: float, depth_min_m: float, face_offset_m: float) -> float:
+    """The largest L [m] a leader at bearing phi [rad] can have when its face is nearer than depth_min_m
+    along the optical axis: L < depth_min_m / cos(phi) + face_offset_m."""
+    return depth_min_m / math.cos(phi) + face_offset_m
+
+
 def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: PerceptionConfig,
                   depth_range: tuple[float, float], strip_rad: float, expect_range_m: float = math.nan) -> Box | None:
     """Box of the robot-sized object standing near bearing phi_hint [rad], from depth alone.
@@ -147,10 +160,6 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
         mask = (height > pc.ground_clearance_m) & (height < 1.3 * pc.leader_height_m)
         mask &= (depth >= depth_range[0]) & (depth <= depth_range[1])
     u = cam.column_of_bearing(phi_hint)
-    # Is what the MLP sees at that bearing closer than the camera can range? Then only a box that
-    # holds the bearing (the measurable part of that near object) may be it, never one beside it.
-    too_near = seen_through(depth, (round(u) - 1, round(u) + 2), math.ceil(cam.height / 2.0), cam, depth_range[0],
-                            pc.seen_through_share)
     u0 = int(max(0, math.floor(cam.column_of_bearing(min(phi_hint + strip_rad, 1.55)))))
     u1 = int(min(cam.width, math.ceil(cam.column_of_bearing(max(phi_hint - strip_rad, -1.55)))))
     if u1 <= u0:
@@ -180,7 +189,7 @@ def detect_leader(depth: np.ndarray, phi_hint: float, cam: Intrinsics, pc: Perce
             box = (int(x), int(y), int(x + w), int(y + h))
             # range of the box, as the depth step will measure it (face offset removed)
             rng_m = float(np.median(depth[lab == c])) * math.sqrt(1 + ((cam.width / 2 - (x + w / 2)) / cam.f) ** 2)
-            if not _size_fits(box, rng_m, cam, pc) or (too_near and not box[0] <= u < box[2]) \
+            if not _size_fits(box, rng_m, cam, pc) \
                     or seen_through(depth, (box[0], box[2]), box[3], cam, depth_range[0], pc.seen_through_share):
                 continue
             score = abs((x + w / 2.0) - u) / max(w, 1.0) + pc.nearer_per_m * rng_m
@@ -247,7 +256,7 @@ class DistanceReading:
 
     L: float
     box: Box | None
-    status: str  # ok | reinit | track_lost | not_in_view | no_detection | no_depth | implausible
+    status: str  # ok | reinit | too_near | track_lost | not_in_view | no_detection | no_depth | implausible
     tracker_ms: float
     depth_ms: float
 
@@ -336,6 +345,14 @@ class DistanceEstimator:
         self.seen_since &= math.isfinite(phi_hint)
         t_track = t_depth = 0.0
         failure = None
+        if math.isfinite(phi_hint) and too_near_at(depth, phi_hint, cam, self.depth_range[0],
+                                                   self.pc.seen_through_share):
+            # the MLP sees the leader where the camera cannot range: it is nearer than its face's D_min allows,
+            # and the depth left on its box is of its farther parts (or of the robot ahead): read the bound
+            self._drop()
+            L = too_near_bound(phi_hint, self.depth_range[0], self.pc.leader_face_offset_m)
+            self._measured(L)
+            return DistanceReading(L, None, "too_near", 0.0, 0.0)
         if step is None:
             step = self.track(rgb)
         if step is not None:

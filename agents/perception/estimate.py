@@ -26,7 +26,7 @@ class PerceptionEstimate:
     in_view: bool = False  # this frame measured the leader
     confidence: float = 0.0  # probability of the chosen bearing class (1 for the oracle)
     box: tuple[int, int, int, int] | None = None  # outer box (x0, y0, x1, y1) in frame pixels
-    # 'ok', 'reinit', 'not_in_view', 'track_lost', 'no_detection', 'no_depth', 'implausible', 'bad_frame'
+    # 'ok', 'reinit', 'too_near', 'not_in_view', 'track_lost', 'no_detection', 'no_depth', 'implausible', 'bad_frame'
     status: str = "ok"
     timings_ms: dict = field(default_factory=dict)  # TIMED_PARTS -> [ms]
 
