@@ -347,8 +347,8 @@ class DistanceEstimator:
         failure = None
         if math.isfinite(phi_hint) and too_near_at(depth, phi_hint, cam, self.depth_range[0],
                                                    self.pc.seen_through_share):
-            # the MLP sees the leader where the camera cannot range: it is nearer than its face's D_min allows,
-            # and the depth left on its box is of its farther parts (or of the robot ahead): read the bound
+            # the MLP sees the leader where the camera cannot range: its face is nearer than D_min, and the depth
+            # left on its box is that of its farther parts (or of the robot ahead), so read the bound instead
             self._drop()
             L = too_near_bound(phi_hint, self.depth_range[0], self.pc.leader_face_offset_m)
             self._measured(L)
