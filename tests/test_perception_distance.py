@@ -19,7 +19,10 @@ from agents.perception.distance import (
     box_range,
     detect_leader,
     inner_box,
+    make_tracker,
+    seen_through,
     sigma_clipped_mean,
+    too_near_bound,
 )
 from agents.perception.temporal import TemporalFilter
 from common.config import load_config
@@ -112,8 +115,6 @@ def test_tracks_leader_and_reports_loss(oval_world):
 def test_scaled_tracker_is_csrt_on_the_enlarged_frame_in_frame_pixels(oval_world):
     """A 160 px frame is tracked as CSRT tracks it enlarged to 320 px; boxes come back halved."""
     import cv2
-
-    from agents.perception.distance import make_tracker
 
     route, frames, box = oval_world.route, [], None
     for j in range(15):
@@ -249,8 +250,6 @@ def test_a_leader_closer_than_the_minimum_depth_reads_the_bound_not_the_scenery_
 
 def test_the_too_near_bound_grows_off_axis():
     """Depth is along the optical axis: a face at D_min off axis by phi is D_min / cos(phi) away."""
-    from agents.perception.distance import too_near_bound
-
     assert too_near_bound(0.0, 0.6, 0.1) == pytest.approx(0.7)
     assert too_near_bound(0.5, 0.6, 0.1) == pytest.approx(0.6 / math.cos(0.5) + 0.1)
     assert too_near_bound(-0.5, 0.6, 0.1) == too_near_bound(0.5, 0.6, 0.1)
@@ -259,8 +258,6 @@ def test_the_too_near_bound_grows_off_axis():
 def test_a_box_seen_between_the_wheels_of_a_too_near_leader_is_not_the_leader():
     """seen_through: a robot-sized box with ground in front of it is an object on the ground; the same box
     with no depth below it (a leader closer than D_min covers that ground) is seen past something nearer."""
-    from agents.perception.distance import seen_through
-
     cam_cfg = CFG.camera
     w, h = cam_cfg.width_px, cam_cfg.height_px
     cam = Intrinsics.for_frame(cam_cfg, w, h)
