@@ -2,13 +2,18 @@
 
 A calibration holds, for one bearing model (named by its file's sha256) and one miscoverage alpha,
 split-conformal quantiles of the estimator's errors in a grid of bins of the *estimated* state:
-range bins by L [m] (range_edges_m) x bearing bins by |phi| [rad] (abs_phi_edges_rad). Grids are
-indexed [range bin][|phi| bin]. q_phi_rad and q_L_m bound |phi~ - phi| and |L~ - L| of the
-temporally filtered estimate (what the filter consumes); n counts each bin's own scores; bins with
-too few scores are pooled with neighbours (group names each bin's pool, merges says which), and a
-pooled bin carries its pool's quantiles. mlp_q_phi_rad is the single-image MLP's bearing error in
-the same bins, reported only (None: too few readings). `data` names the drives the scores came
-from (world and seeds), so test drives can be checked to be disjoint from them.
+range bins by L [m] (range_edges_m) x bearing bins by |phi| [rad] (abs_phi_edges_rad), for each
+scene of the chain (SCENES): `head`, the follower of the chain's head (robot 0, no robot ahead of it
+to mistake for it), and `chain`, a follower whose leader follows a robot of its own, which stands
+ahead of the leader and is often in view (where the estimator errs most). A follower's scene is
+known from its place in the chain (scene_of), so this is group-conditional (Mondrian) calibration
+on the formation, as range and bearing are. Each scene's table (SceneTable) has grids indexed
+[range bin][|phi| bin]: q_phi_rad and q_L_m bound |phi~ - phi| and |L~ - L| of the temporally
+filtered estimate (what the filter consumes); n counts each bin's own scores; bins with too few
+scores are pooled with neighbours (group names each bin's pool, merges says which), and a pooled
+bin carries its pool's quantiles. mlp_q_phi_rad is the single-image MLP's bearing error in the
+same bins, reported only (None: too few readings). `data` names the drives the scores came from
+(world and seeds), so test drives can be checked to be disjoint from them.
 
 Loading checks everything from outside: a file that is missing, a directory, not JSON, not this
 format, or has a missing key, a non-finite or negative quantile or grids of the wrong shape is
@@ -28,9 +33,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from common.config import ConfigError, FovguardConfig, validation_line
 from common.files import read_json
 
-# 2: scores from chain drives (a robot ahead of the leader) and hidden frames counted; a /1 file's
-# quantiles came from one-robot drives and are too narrow for a chain, so it is refused, not read.
-FORMAT = "fovguard-calibration/2"
+# 3: one table per scene of the chain. A /2 file has only chain drives' quantiles (a robot ahead of the
+# leader), a /1 file only one-robot drives': neither says which scene it is for, so both are refused.
+FORMAT = "fovguard-calibration/3"
+SCENES = ("head", "chain")  # module docstring
+Scene = Literal["head", "chain"]
 EDGE_CLASSES = 2  # the |phi| bin "near the edge" is the outermost EDGE_CLASSES bearing classes
 INNER_RANGE_EDGES_M = (1.0, 2.0, 4.0)  # range bins D_min-1, 1-2, 2-4, 4-D_max [m]
 
@@ -58,6 +65,12 @@ def default_edges(cfg: FovguardConfig) -> tuple[tuple[float, ...], tuple[float, 
     psi = cfg.camera.psi_max_rad
     width = 2.0 * psi / cfg.estimator.n_classes
     return (lo, *(e for e in INNER_RANGE_EDGES_M if lo < e < hi), hi), (0.0, psi - EDGE_CLASSES * width, psi)
+
+
+def scene_of(leader: int) -> Scene:
+    """The scene of the follower of robot `leader`: 'head' for robot 0 (it drives the route, nothing ahead
+    of it), 'chain' for any other (its own leader stands ahead of it)."""
+    return "head" if leader == 0 else "chain"
 
 
 def bin_of(edges: tuple[float, ...], x: float) -> int:
@@ -93,17 +106,9 @@ Grid = tuple[tuple[float, ...], ...]
 IntGrid = tuple[tuple[int, ...], ...]
 
 
-class Calibration(_Strict):
-    """One calibration file (module docstring): grids are [range bin][|phi| bin]."""
+class SceneTable(_Strict):
+    """One scene's quantiles (module docstring): grids are [range bin][|phi| bin]."""
 
-    format: Literal[FORMAT]
-    model: str = Field(description="the model file's name when it was calibrated (information)")
-    model_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
-    alpha: float = Field(gt=0.0, lt=1.0, description="miscoverage: each bin's quantile covers >= 1 - alpha")
-    min_scores: int = Field(ge=1, description="a bin with fewer scores is pooled with a neighbour")
-    settings: dict[str, float]
-    range_edges_m: tuple[float, ...] = Field(min_length=3, description="at least two range bins [m]")
-    abs_phi_edges_rad: tuple[float, ...] = Field(min_length=3, description="at least two |phi| bins [rad]")
     n: IntGrid
     group: IntGrid
     q_phi_rad: Grid
@@ -113,12 +118,9 @@ class Calibration(_Strict):
     merges: tuple[str, ...] = ()
     data: tuple[DataSource, ...] = Field(min_length=1)
 
-    @model_validator(mode="after")
-    def _consistent(self) -> "Calibration":
-        for name, edges in (("range_edges_m", self.range_edges_m), ("abs_phi_edges_rad", self.abs_phi_edges_rad)):
-            if edges[0] < 0.0 or any(b <= a for a, b in zip(edges, edges[1:])):
-                raise ValueError(f"{name} must be non-negative and strictly increasing, got {list(edges)}")
-        shape = (len(self.range_edges_m) - 1, len(self.abs_phi_edges_rad) - 1)
+    def check(self, shape: tuple[int, int]) -> None:
+        """ValueError unless every grid has `shape` (range bins, |phi| bins), counts and quantiles are not
+        negative and the bins of a pool share their quantiles."""
         for name in ("n", "group", "q_phi_rad", "q_L_m", "mlp_n", "mlp_q_phi_rad"):
             grid = getattr(self, name)
             if len(grid) != shape[0] or any(len(row) != shape[1] for row in grid):
@@ -134,7 +136,38 @@ class Calibration(_Strict):
             q = (self.q_phi_rad[i][j], self.q_L_m[i][j])
             if pools.setdefault(self.group[i][j], q) != q:
                 raise ValueError(f"bins of group {self.group[i][j]} must share their quantiles")
+
+
+class Calibration(_Strict):
+    """One calibration file (module docstring): the bins, and a table of quantiles per scene."""
+
+    format: Literal[FORMAT]
+    model: str = Field(description="the model file's name when it was calibrated (information)")
+    model_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    alpha: float = Field(gt=0.0, lt=1.0, description="miscoverage: each bin's quantile covers >= 1 - alpha")
+    min_scores: int = Field(ge=1, description="a bin with fewer scores is pooled with a neighbour")
+    settings: dict[str, float]
+    range_edges_m: tuple[float, ...] = Field(min_length=3, description="at least two range bins [m]")
+    abs_phi_edges_rad: tuple[float, ...] = Field(min_length=3, description="at least two |phi| bins [rad]")
+    head: SceneTable = Field(description="the follower of the chain's head: no robot ahead of its leader")
+    chain: SceneTable = Field(description="a follower whose leader follows a robot, ahead of it and often in view")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Calibration":
+        for name, edges in (("range_edges_m", self.range_edges_m), ("abs_phi_edges_rad", self.abs_phi_edges_rad)):
+            if edges[0] < 0.0 or any(b <= a for a, b in zip(edges, edges[1:])):
+                raise ValueError(f"{name} must be non-negative and strictly increasing, got {list(edges)}")
+        shape = (len(self.range_edges_m) - 1, len(self.abs_phi_edges_rad) - 1)
+        for scene in SCENES:
+            try:
+                self.table(scene).check(shape)
+            except ValueError as err:
+                raise ValueError(f"{scene}: {err}") from None
         return self
+
+    def table(self, scene: Scene) -> SceneTable:
+        """The quantiles of one scene (SCENES)."""
+        return self.head if scene == "head" else self.chain
 
     def cell(self, L: float, phi: float) -> tuple[int, int]:
         """(range bin, |phi| bin) of an estimated state L [m], phi [rad]."""
@@ -159,7 +192,7 @@ class Calibration(_Strict):
 
     def check_disjoint(self, env: str, seeds: list[int] | tuple[int, ...]) -> None:
         """CalibrationError when drives of `env` with any of `seeds` were among the calibration's own."""
-        used = {s for d in self.data if d.env == env for s in d.seeds}
+        used = {s for scene in SCENES for d in self.table(scene).data if d.env == env for s in d.seeds}
         common = sorted(used & set(seeds))
         if common:
             raise CalibrationError(f"{env} drives with seeds {common[:5]} are calibration data, not test data")

@@ -2,11 +2,11 @@
 
 Drives are rendered as in deploy/drive.py (the leader on the world's route, the follower placed at a
 slowly varying pair state, here sweeping log L over 0.7-7.5 m and phi over +-0.5 rad so that every
-bin is visited), with the robot the leader follows in a chain ahead of it (DriveSpec.robot_ahead): a
-follower in a chain sees it beside or behind its leader, and a second robot in view is where the
-estimator errs most (the MLP reads towards it, the tracker may take it; docs/design.md). The learned
-estimator runs on every frame as on a robot; drives are spread over worker processes. A frame gives a
-score when
+bin is visited), once per scene of the chain (common.calibration.SCENES): for `chain` with the robot the
+leader follows ahead of it (DriveSpec.robot_ahead), which a follower in a chain sees beside or behind its
+leader, where the estimator errs most (the MLP reads towards it, the tracker may take it; docs/design.md);
+for `head` the same drives without it, as the follower of robot 0 sees its leader. The learned estimator
+runs on every frame as on a robot; drives are spread over worker processes. A frame gives a score when
 the filter would consume its estimate: the temporally filtered L~, phi~ exist and the leader was
 measured within controller.hold_lost_s. Scores are |phi~ - phi| [rad] and |L~ - L| [m] against the
 ground truth the drive placed the robots at, binned by the estimated (L~, |phi~|) (common/calibration);
@@ -36,9 +36,12 @@ from tqdm import tqdm
 
 from common.calibration import (
     FORMAT,
+    SCENES,
     Calibration,
     CalibrationError,
     DataSource,
+    Scene,
+    SceneTable,
     bin_of,
     calibration_settings,
     default_edges,
@@ -134,14 +137,15 @@ def check_alpha(alpha: float, min_scores: int) -> None:
                                f"{alpha:g}: fewer give no finite quantile")
 
 
-def drive_spec(seed: int, frames: int) -> DriveSpec:
-    """The calibration (and coverage) drive with `seed`: the sweeps above, a robot ahead of the leader."""
+def drive_spec(seed: int, frames: int, scene: Scene) -> DriveSpec:
+    """The calibration (and coverage) drive with `seed` in `scene`: the sweeps above, for 'chain' with a robot
+    ahead of the leader."""
     return DriveSpec(n_frames=frames, L_range_m=CALIBRATION_L_RANGE_M, L_geometric=True,
                      phi_amp_rad=CALIBRATION_PHI_AMP_RAD, phi_envelope=0.0, period_s=CALIBRATION_PERIOD_S,
-                     seed=seed, robot_ahead=True)
+                     seed=seed, robot_ahead=scene == "chain")
 
 
-_SCORER: dict = {}  # per worker process: the estimator, the config and one World per env
+_SCORER: dict = {}  # per worker process: the estimator, the config and one World per (env, scene)
 
 
 def _init_scorer(model: str, cfg: FovguardConfig) -> None:
@@ -157,55 +161,60 @@ def _close_scorer() -> None:
         _SCORER.pop("est").close()
 
 
-def _score_drive(task: tuple[str, int, int]) -> tuple[str, int, dict[str, np.ndarray]]:
-    """drive_scores of calibration drive `seed` in world `env` (the worker's estimator, reset; the camera
-    noise drawn from the seed, so a drive scores alike in any worker)."""
+Task = tuple[Scene, str, int, int]  # (scene, env, seed, frames) of one drive
+Scores = dict[Scene, dict[str, dict[str, np.ndarray]]]  # scene -> env -> drive_scores' arrays, drives concatenated
+
+
+def _score_drive(task: Task) -> tuple[Task, dict[str, np.ndarray]]:
+    """drive_scores of calibration drive `seed` in world `env` and `scene` (the worker's estimator, reset; the
+    camera noise drawn from the seed, so a drive scores alike in any worker)."""
     from sim.world import World
 
-    env, seed, frames = task
+    scene, env, seed, frames = task
     est, cfg, worlds = _SCORER["est"], _SCORER["cfg"], _SCORER["worlds"]
-    if env not in worlds:
-        worlds[env] = World(env, cfg, 3)
-    world = worlds[env]
+    if (env, scene) not in worlds:
+        worlds[env, scene] = World(env, cfg, 3 if scene == "chain" else 2)
+    world = worlds[env, scene]
     world.reseed(seed)
     est.reset()
-    return env, seed, drive_scores(drive(world, est.estimate, drive_spec(seed, frames), cfg, progress=False), cfg)
+    rows = drive(world, est.estimate, drive_spec(seed, frames, scene), cfg, progress=False)
+    return task, drive_scores(rows, cfg)
 
 
 def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], frames: int, cfg: FovguardConfig,
-                  progress: bool = True, workers: int | None = None) -> dict[str, dict[str, np.ndarray]]:
-    """Each world's scores (drive_scores of its drives with `seeds`, `frames` frames each, concatenated in seed
-    order) of the learned estimator of `model`, rendered with cfg's camera, on `workers` processes (default:
-    one per core); the scores do not depend on the number of workers."""
+                  progress: bool = True, workers: int | None = None) -> Scores:
+    """Each scene's and world's scores (drive_scores of its drives with `seeds`, `frames` frames each,
+    concatenated in seed order) of the learned estimator of `model`, rendered with cfg's camera, on `workers`
+    processes (default: one per core); the scores do not depend on the number of workers."""
     from agents.perception.estimator import LearnedEstimator
 
     LearnedEstimator(model, cfg).close()  # a bad model is refused here, before any worker starts
-    tasks = [(env, s, frames) for env in envs for s in seeds]
+    tasks = [(scene, env, s, frames) for scene in SCENES for env in envs for s in seeds]
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
-    done: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    done: dict[Task, dict[str, np.ndarray]] = {}
     with tqdm(total=len(tasks), unit="drive", desc="calibration drives", disable=not progress) as bar:
         if workers == 1:
             _init_scorer(str(model), cfg)
             try:
                 for task in tasks:
-                    env, s, sc = _score_drive(task)
-                    done[env, s] = sc
+                    done[task] = _score_drive(task)[1]
                     bar.update()
             finally:
                 _close_scorer()
         else:
             with mp.get_context("spawn").Pool(workers, initializer=_init_scorer, initargs=(str(model), cfg)) as pool:
-                for env, s, sc in pool.imap_unordered(_score_drive, tasks):
-                    done[env, s] = sc
+                for task, sc in pool.imap_unordered(_score_drive, tasks):
+                    done[task] = sc
                     bar.update()
                 pool.close()
                 pool.join()  # workers exit cleanly (terminated, they would leave their semaphores behind)
-    return {env: {k: np.concatenate([done[env, s][k] for s in seeds]) for k in done[env, seeds[0]]} for env in envs}
+    return {scene: {env: {k: np.concatenate([done[scene, env, s, frames][k] for s in seeds])
+                          for k in done[scene, env, seeds[0], frames]} for env in envs} for scene in SCENES}
 
 
 def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames: int, alpha: float,
               min_scores: int, cfg: FovguardConfig, progress: bool = True) -> Calibration:
-    """Render `drives` drives of `frames` frames in each world (seeds seed .. seed + drives - 1), score the
+    """Render `drives` drives of `frames` frames in each world and scene (seeds seed .. seed + drives - 1), score the
     learned estimator of `model` on them and return the calibration (nothing is written)."""
     check_alpha(alpha, min_scores)
     seeds = tuple(range(seed, seed + drives))
@@ -213,15 +222,24 @@ def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames
     return calibration_from_scores(model, scores, seeds, frames, alpha, min_scores, cfg)
 
 
-def calibration_from_scores(model: str | Path, scores: dict[str, dict[str, np.ndarray]], seeds: tuple[int, ...],
-                            frames: int, alpha: float, min_scores: int, cfg: FovguardConfig) -> Calibration:
+def calibration_from_scores(model: str | Path, scores: Scores, seeds: tuple[int, ...], frames: int, alpha: float,
+                            min_scores: int, cfg: FovguardConfig) -> Calibration:
     """The calibration at miscoverage alpha of render_scores' scores (drives with `seeds`, `frames` frames each),
-    pooled over their worlds: one rendering serves several alphas."""
+    each scene's pooled over their worlds: one rendering serves several alphas."""
     check_alpha(alpha, min_scores)
+    r_edges, p_edges = default_edges(cfg)
+    tables = {scene: scene_table(scores[scene], seeds, frames, alpha, min_scores, r_edges, p_edges) for scene in SCENES}
+    return Calibration(format=FORMAT, model=str(model), model_sha256=file_sha256(model), alpha=alpha,
+                       min_scores=min_scores, settings=calibration_settings(cfg), range_edges_m=r_edges,
+                       abs_phi_edges_rad=p_edges, **tables)
+
+
+def scene_table(scores: dict[str, dict[str, np.ndarray]], seeds: tuple[int, ...], frames: int, alpha: float,
+                min_scores: int, r_edges: tuple[float, ...], p_edges: tuple[float, ...]) -> SceneTable:
+    """One scene's quantiles from its worlds' scores (env -> drive_scores' arrays), pooled over the worlds."""
     sources = [DataSource(env=env, seeds=seeds, frames_per_drive=frames, scores=len(sc["L"]),
                           hidden=int(np.sum(sc["hidden"]))) for env, sc in scores.items()]
     sc = {k: np.concatenate([part[k] for part in scores.values()]) for k in next(iter(scores.values()))}
-    r_edges, p_edges = default_edges(cfg)
     rows, cols = len(r_edges) - 1, len(p_edges) - 1
     cell = np.array([bin_of(r_edges, L) * cols + bin_of(p_edges, abs(phi)) for L, phi in zip(sc["L"], sc["phi"])],
                     dtype=np.int64)
@@ -237,9 +255,7 @@ def calibration_from_scores(model: str | Path, scores: dict[str, dict[str, np.nd
 
     ids = range(len(set(flat.tolist())))
     mlp_q = {g: conformal_quantile(sc["err_mlp"][(in_group == g) & has_mlp], alpha) for g in ids}
-    return Calibration(
-        format=FORMAT, model=str(model), model_sha256=file_sha256(model), alpha=alpha, min_scores=min_scores,
-        settings=calibration_settings(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
+    return SceneTable(
         n=tuple(map(tuple, counts)), group=tuple(map(tuple, group)),
         q_phi_rad=grid({g: conformal_quantile(sc["err_phi"][in_group == g], alpha) for g in ids}),
         q_L_m=grid({g: conformal_quantile(sc["err_L"][in_group == g], alpha) for g in ids}),
@@ -250,17 +266,20 @@ def calibration_from_scores(model: str | Path, scores: dict[str, dict[str, np.nd
 
 
 def summary_lines(cal: Calibration) -> list[str]:
-    """The calibration as a table, one line per bin, then its merges."""
+    """The calibration as a table per scene, one line per bin, then its merges and its drives."""
     names = bin_names(cal.range_edges_m, cal.abs_phi_edges_rad)
-    lines = [f"alpha {cal.alpha:g}: per bin, scores n, the filtered estimate's quantiles q_phi [deg] and q_L [m], "
-             "the single-image MLP's q_phi [deg] (its readings n)"]
-    for i, row in enumerate(names):
-        for j, name in enumerate(row):
-            mlp = cal.mlp_q_phi_rad[i][j]
-            lines.append(f"  {name:34s} group {cal.group[i][j]}  n {cal.n[i][j]:6d}  "
-                         f"q_phi {math.degrees(cal.q_phi_rad[i][j]):6.2f}  q_L {cal.q_L_m[i][j]:6.3f}  "
-                         f"MLP q_phi {'n/a' if mlp is None else f'{math.degrees(mlp):6.2f}'} (n {cal.mlp_n[i][j]})")
-    lines += [f"  merged: {m}" for m in cal.merges]
-    lines += [f"  {d.env}: {d.scores} scores; {d.hidden} frames not scored, the filter holding an estimate of a "
-              "leader that was hidden (scenery, outside the FOV)" for d in cal.data]
+    lines = [f"alpha {cal.alpha:g}: per scene and bin, scores n, the filtered estimate's quantiles q_phi [deg] and "
+             "q_L [m], the single-image MLP's q_phi [deg] (its readings n)"]
+    for scene in SCENES:
+        t = cal.table(scene)
+        lines.append(f" {scene}:")
+        for i, row in enumerate(names):
+            for j, name in enumerate(row):
+                mlp = t.mlp_q_phi_rad[i][j]
+                lines.append(f"  {name:34s} group {t.group[i][j]}  n {t.n[i][j]:6d}  "
+                             f"q_phi {math.degrees(t.q_phi_rad[i][j]):6.2f}  q_L {t.q_L_m[i][j]:6.3f}  "
+                             f"MLP q_phi {'n/a' if mlp is None else f'{math.degrees(mlp):6.2f}'} (n {t.mlp_n[i][j]})")
+        lines += [f"  merged: {m}" for m in t.merges]
+        lines += [f"  {d.env}: {d.scores} scores; {d.hidden} frames not scored, the filter holding an estimate of a "
+                  "leader that was hidden (scenery, outside the FOV)" for d in t.data]
     return lines

@@ -38,10 +38,10 @@ class ChainLog:
 
 def run_chain(
     cfg: FovguardConfig, n_robots: int, controller: str, route: OvalRoute | None = None,
-    duration_s: float | None = None, margin: ConformalMargin | None = None,
+    duration_s: float | None = None, margins: list[ConformalMargin | None] | None = None,
 ) -> ChainLog:
-    """Simulate the chain through the stage schedule (or duration_s) and return its log; margin: the
-    conformal margins when cfg.cbf.margin is 'conformal' (agents.control.margin.load_margin)."""
+    """Simulate the chain through the stage schedule (or duration_s) and return its log; margins: follower i's
+    conformal margins at i - 1 when cfg.cbf.margin is 'conformal' (agents.control.margin.load_margin)."""
     if n_robots < 2:
         raise ValueError("a chain needs at least 2 robots")
     sc, d, dt = cfg.scenario, cfg.controller.d_m, cfg.sim.dt_s
@@ -53,7 +53,10 @@ def run_chain(
         OracleEstimator(cfg, est_cfg.noise_L_std_m, est_cfg.noise_phi_std_rad, seed=cfg.estimator.oracle_seed + i)
         for i in range(1, n_robots)
     ]
-    cores = [FollowerCore(cfg, controller, o, margin) for o in oracles]
+    margins = margins or [None] * len(oracles)
+    if len(margins) != len(oracles):
+        raise ValueError(f"{len(margins)} margins for {len(oracles)} followers")
+    cores = [FollowerCore(cfg, controller, o, m) for o, m in zip(oracles, margins)]
     links = [LinkImpairment.from_config(cfg.link, seed=cfg.link.seed + i) for i in range(1, n_robots)]
     latest: list[LeaderState | None] = [None] * (n_robots - 1)
     steps = StepLog(d)

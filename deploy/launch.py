@@ -68,7 +68,7 @@ def plan_launch(args: argparse.Namespace) -> LaunchPlan:
     if args.estimator == "oracle":
         extra["security.truth_to_robots"] = True
     cfg = config_from_args(args, {**extra, **calibration_overrides(args.calibration)})
-    load_margin(cfg, args.model if args.estimator == "learned" else None)  # a calibration refused before any child
+    load_margin(cfg, args.model if args.estimator == "learned" else None, 0)  # a calibration refused before any child
     out = out_dir(args.out)
     if not cfg.security.insecure and cfg.security.keys is None:  # a throwaway set for this run
         from deploy.keys import make_keys

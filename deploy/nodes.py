@@ -78,7 +78,7 @@ def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: s
     margins are loaded and checked against its model before any session opens."""
     from agents.control.margin import load_margin
 
-    margin = load_margin(cfg, model if estimator == "learned" else None) if leader is not None else None
+    margin = load_margin(cfg, model if estimator == "learned" else None, leader) if leader is not None else None
     oracle = estimator == "oracle" and leader is not None
     if oracle and not (cfg.security.insecure or cfg.security.truth_to_robots):
         raise ConfigError("security: --estimator oracle reads ground truth: give every process "

@@ -67,7 +67,7 @@ def add_drive_arguments(p: argparse.ArgumentParser, envs: tuple[str, ...], env_h
                         seed_rule: str) -> None:
     """The rendered drives of calibrate and coverage: --env (repeatable), --drives, --frames, --seed."""
     p.add_argument("--env", action="append", choices=envs, default=None, help=f"{env_help} (repeatable; default oval)")
-    p.add_argument("--drives", type=int, default=drives, help="drives per world")
+    p.add_argument("--drives", type=int, default=drives, help="drives per world and scene of the chain (head, chain)")
     p.add_argument("--frames", type=int, default=DRIVE_FRAMES, help="frames per drive (30 per second)")
     p.add_argument("--seed", type=int, default=seed, help=f"drives use seeds SEED .. SEED+DRIVES-1 ({seed_rule})")
 

@@ -40,20 +40,26 @@ def wait_until(pred: Callable[[], object], timeout: float = 5.0, every: float = 
 
 def calibration_doc(seed: int = 0, sha256: str = "ab" * 32, cfg: FovguardConfig | None = None) -> dict:
     """A valid calibration file's contents (common/calibration.py) for cfg's default bins, with random
-    quantiles in no order (q_phi 0.01-0.12 rad, q_L 0.02-0.5 m) and every bin its own group."""
+    quantiles in no order (q_phi 0.01-0.12 rad, q_L 0.02-0.5 m; the head scene's drawn after the chain's)
+    and every bin its own group."""
     cfg = cfg or FovguardConfig()
     rng = np.random.default_rng(seed)
     r_edges, p_edges = default_edges(cfg)
     rows, cols = len(r_edges) - 1, len(p_edges) - 1
     grid = lambda f: [[f(i, j) for j in range(cols)] for i in range(rows)]  # noqa: E731
+
+    def table() -> dict:
+        return {"n": grid(lambda i, j: 300), "group": grid(lambda i, j: i * cols + j),
+                "q_phi_rad": grid(lambda i, j: float(rng.uniform(0.01, 0.12))),
+                "q_L_m": grid(lambda i, j: float(rng.uniform(0.02, 0.5))),
+                "mlp_n": grid(lambda i, j: 280), "mlp_q_phi_rad": grid(lambda i, j: float(rng.uniform(0.02, 0.2))),
+                "merges": [], "data": [{"env": "oval", "seeds": [1000, 1001], "frames_per_drive": 900, "scores": 2400}]}
+
+    chain = table()
     return {
         "format": FORMAT, "model": "m.pt", "model_sha256": sha256, "alpha": 0.05, "min_scores": 50,
         "settings": calibration_settings(cfg), "range_edges_m": list(r_edges), "abs_phi_edges_rad": list(p_edges),
-        "n": grid(lambda i, j: 300), "group": grid(lambda i, j: i * cols + j),
-        "q_phi_rad": grid(lambda i, j: float(rng.uniform(0.01, 0.12))),
-        "q_L_m": grid(lambda i, j: float(rng.uniform(0.02, 0.5))),
-        "mlp_n": grid(lambda i, j: 280), "mlp_q_phi_rad": grid(lambda i, j: float(rng.uniform(0.02, 0.2))),
-        "merges": [], "data": [{"env": "oval", "seeds": [1000, 1001], "frames_per_drive": 900, "scores": 2400}],
+        "head": table(), "chain": chain,
     }
 
 

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from common.calibration import CalibrationError, file_sha256, load_calibration
+from common.calibration import SCENES, CalibrationError, file_sha256, load_calibration
 from common.config import FovguardConfig
 from conftest import calibration_doc
 from deploy.calibrate import bin_names, conformal_quantile, drive_scores, fewest_scores, pool_bins
@@ -70,7 +70,7 @@ def test_calibration_drives_have_the_robot_ahead_in_the_followers_view():
     from sim.world import World
 
     seen = []
-    spec = drive_spec(1000, 90)  # what render_scores drives
+    spec = drive_spec(1000, 90, "chain")  # what render_scores drives for the chain scene
     with World("oval", CFG, 3, seed=1000) as w:
         def look(rgb, depth):
             seen.append(int(np.count_nonzero(w.render_raw(2).seg == w.bodies[0])))
@@ -79,9 +79,10 @@ def test_calibration_drives_have_the_robot_ahead_in_the_followers_view():
         ahead = drive(w, look, spec, CFG, progress=False)
     with World("oval", CFG, 2, seed=1000) as w:
         alone = drive(w, lambda rgb, depth: PerceptionEstimate(math.nan, math.nan),
-                      replace(spec, robot_ahead=False), CFG, progress=False)
+                      drive_spec(1000, 90, "head"), CFG, progress=False)
     assert np.mean(np.array(seen) > 20) > 0.3
     assert len(ahead["t"]) == len(alone["t"]) and np.array_equal(ahead["visible"], alone["visible"])
+    assert drive_spec(1000, 90, "head") == replace(spec, robot_ahead=False)  # the head scene: the same drive alone
 
 
 def test_calibrate_writes_a_file_for_its_model_that_the_chain_accepts(tmp_path, model):
@@ -91,8 +92,10 @@ def test_calibrate_writes_a_file_for_its_model_that_the_chain_accepts(tmp_path, 
     assert r.returncode == 0, r.stderr
     cal = load_calibration(out)
     assert cal.model_sha256 == file_sha256(model) and cal.alpha == 0.2
-    assert [(d.env, d.seeds, d.frames_per_drive) for d in cal.data] == [("oval", (7, 8), 90)]
-    assert sum(map(sum, cal.n)) == cal.data[0].scores > 0
+    for scene in SCENES:
+        t = cal.table(scene)
+        assert [(d.env, d.seeds, d.frames_per_drive) for d in t.data] == [("oval", (7, 8), 90)]
+        assert sum(map(sum, t.n)) == t.data[0].scores > 0
     assert "wrote" in r.stdout and "q_phi" in r.stdout
     assert "Warning" not in r.stderr, r.stderr  # the two drives ran on two workers, which exit cleanly
     cal.check_disjoint("oval", [9, 10])
@@ -122,6 +125,8 @@ def test_scores_do_not_depend_on_the_number_of_workers(model):
 
     one = render_scores(model, ["oval"], (5, 6, 7), 30, CFG, progress=False, workers=1)
     two = render_scores(model, ["oval"], (5, 6, 7), 30, CFG, progress=False, workers=2)
-    assert one["oval"].keys() == two["oval"].keys() and len(one["oval"]["err_L"]) > 30
-    for k in one["oval"]:
-        assert np.array_equal(one["oval"][k], two["oval"][k], equal_nan=True), k
+    for scene in SCENES:
+        a, b = one[scene]["oval"], two[scene]["oval"]
+        assert a.keys() == b.keys() and len(a["err_L"]) > 30
+        for k in a:
+            assert np.array_equal(a[k], b[k], equal_nan=True), (scene, k)

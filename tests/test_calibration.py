@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from common.calibration import FORMAT, Calibration, CalibrationError, file_sha256, load_calibration
+from common.calibration import FORMAT, SCENES, Calibration, CalibrationError, file_sha256, load_calibration
 from common.config import ConfigError, FovguardConfig, load_config
 from conftest import calibration_doc
 from deploy.commands.launch import add_arguments
@@ -24,18 +24,23 @@ def _write(path: Path, doc) -> Path:
     return path
 
 
+TABLE_KEYS = {"n", "group", "q_phi_rad", "q_L_m", "mlp_n", "mlp_q_phi_rad", "merges", "data"}
+
+
 def _spoiled(**change) -> dict:
+    """calibration_doc with keys changed (None: removed); a scene table's key is changed in the chain scene."""
     doc = calibration_doc()
     for key, value in change.items():
+        part = doc["chain"] if key in TABLE_KEYS else doc
         if value is None:
-            del doc[key]
+            del part[key]
         else:
-            doc[key] = value
+            part[key] = value
     return doc
 
 
 def _grid(value) -> list:
-    rows = calibration_doc()["q_phi_rad"]
+    rows = calibration_doc()["chain"]["q_phi_rad"]
     return [[value if (i, j) == (1, 1) else rows[i][j] for j in range(len(rows[0]))] for i in range(len(rows))]
 
 
@@ -63,6 +68,8 @@ def test_a_bad_calibration_file_is_refused_in_one_line(tmp_path, doc, expect):
     (_spoiled(data=[]), "data"),
     (_spoiled(format="fovguard-calibration/0"), "format 'fovguard-calibration/0'"),
     (_spoiled(format="fovguard-calibration/1"), "format 'fovguard-calibration/1'"),  # one-robot drives
+    (_spoiled(format="fovguard-calibration/2"), "format 'fovguard-calibration/2'"),  # chain drives only
+    (_spoiled(head=None), "head: Field required"),
     (_spoiled(surprise=1), "surprise: Extra inputs"),
     ("[1, 2]", f"not a {FORMAT} file"),
 ])
@@ -144,5 +151,5 @@ def test_a_written_calibration_reads_back_equal(tmp_path):
     cal = Calibration.model_validate(calibration_doc(seed=4))
     path = _write(tmp_path / "c.json", cal.model_dump_json())
     assert load_calibration(path) == cal
-    assert all(math.isfinite(q) for row in cal.q_phi_rad for q in row)
+    assert all(math.isfinite(q) for s in SCENES for row in cal.table(s).q_phi_rad for q in row)
     cal.check_settings(FovguardConfig())

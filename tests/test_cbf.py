@@ -204,7 +204,7 @@ def test_barrier_rows_give_the_rate_of_change_of_h_along_the_unicycles(r):
 # ---- Conformal margins: state-dependent, their gradients in the rows ------------------------------------------
 
 CONFORMAL = load_config(None, {"cbf.margin": "conformal", "cbf.calibration": "c.json"})
-MARGIN = ConformalMargin(Calibration.model_validate(calibration_doc(seed=5)))
+MARGIN = ConformalMargin(Calibration.model_validate(calibration_doc(seed=5)), "chain")
 CONFORMAL_SAFE = SafeSet.from_config(CONFORMAL.camera, CONFORMAL.cbf, MARGIN)
 
 

@@ -12,7 +12,8 @@ from common.calibration import Calibration
 from conftest import calibration_doc
 
 CAL = Calibration.model_validate(calibration_doc(seed=3))
-MARGIN = ConformalMargin(CAL)
+MARGIN = ConformalMargin(CAL, "chain")
+TABLE = CAL.chain
 R, P = CAL.range_edges_m, CAL.abs_phi_edges_rad
 Named = namedtuple("Named", "m_L dmL_dL dmL_dphi m_phi dmphi_dL dmphi_dphi")  # the order of MarginValue
 
@@ -32,8 +33,8 @@ def test_the_margin_is_never_below_the_quantile_of_the_bin_of_the_state():
     for L, phi in _states(5000):
         i, j = CAL.cell(L, phi)
         m = _at(L, phi)
-        assert m.m_L >= CAL.q_L_m[i][j] - 1e-12 and m.m_phi >= CAL.q_phi_rad[i][j] - 1e-12
-        tight += m.m_phi < CAL.q_phi_rad[i][j] + 1e-9
+        assert m.m_L >= TABLE.q_L_m[i][j] - 1e-12 and m.m_phi >= TABLE.q_phi_rad[i][j] - 1e-12
+        tight += m.m_phi < TABLE.q_phi_rad[i][j] + 1e-9
     assert tight > 500  # and equals it over a good part of the space, not only far above
 
 
@@ -43,7 +44,7 @@ def test_at_each_bin_centre_the_margin_is_that_bins_quantile():
             L, phi = 0.5 * (R[i] + R[i + 1]), 0.5 * (P[j] + P[j + 1])
             for sign in (1.0, -1.0):
                 m = _at(L, sign * phi)
-                assert m.m_L == pytest.approx(CAL.q_L_m[i][j]) and m.m_phi == pytest.approx(CAL.q_phi_rad[i][j])
+                assert m.m_L == pytest.approx(TABLE.q_L_m[i][j]) and m.m_phi == pytest.approx(TABLE.q_phi_rad[i][j])
 
 
 def test_the_gradient_is_the_finite_difference_of_the_margin():
@@ -82,3 +83,19 @@ def test_the_margin_is_even_in_phi():
 def test_non_finite_states_give_finite_margins():
     for L, phi in ((math.nan, 0.1), (1.5, math.nan), (math.inf, -math.inf)):
         assert all(math.isfinite(x) for x in MARGIN.at(L, phi))
+
+
+def test_a_follower_takes_the_table_of_its_scene_in_the_chain(tmp_path):
+    """The follower of robot 0 (nothing ahead of its leader) reads the head table, any other follower the chain
+    table: at each bin's centre the margin is that table's quantile."""
+    from agents.control.margin import load_margin
+    from common.config import load_config
+
+    path = tmp_path / "c.json"
+    path.write_text(CAL.model_dump_json())
+    cfg = load_config(None, {"cbf.margin": "conformal", "cbf.calibration": str(path)})
+    L, phi = 0.5 * (R[1] + R[2]), 0.5 * (P[1] + P[2])  # the centre of bin (1, 1)
+    for leader, table in ((0, CAL.head), (1, CAL.chain), (4, CAL.chain)):
+        m = Named(*load_margin(cfg, None, leader).at(L, phi))
+        assert m.m_phi == pytest.approx(table.q_phi_rad[1][1]) and m.m_L == pytest.approx(table.q_L_m[1][1])
+    assert CAL.head.q_phi_rad[1][1] != CAL.chain.q_phi_rad[1][1]  # the two tables differ there

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from common.calibration import Calibration, file_sha256
+from common.calibration import SCENES, Calibration, file_sha256
 from common.config import FovguardConfig
 from conftest import calibration_doc
 from deploy.coverage import bin_coverage, judge
@@ -19,13 +19,13 @@ CFG = FovguardConfig()
 
 def test_coverage_is_the_share_of_each_bins_scores_within_that_bins_quantile():
     cal = Calibration.model_validate(calibration_doc(seed=3))
-    q_phi, q_L = cal.q_phi_rad[1][0], cal.q_L_m[1][0]  # L 1-2 m, |phi| in the centre
+    q_phi, q_L = cal.head.q_phi_rad[1][0], cal.head.q_L_m[1][0]  # L 1-2 m, |phi| in the centre
     n = 10
     L = np.full(n + 4, 1.5)
     phi = np.r_[np.full(n, -0.1), np.full(4, 0.45)]  # 10 in (1, 0) (either sign of phi), 4 in (1, 1)
     err_phi = np.r_[np.full(7, 0.5 * q_phi), np.full(3, 2.0 * q_phi), np.zeros(4)]  # 7 of 10 covered
     err_L = np.r_[np.full(9, q_L), np.full(1, q_L + 1e-6), np.full(4, 10.0)]  # <= counts: 9 of 10
-    rows = bin_coverage(cal, {"L": L, "phi": phi, "err_phi": err_phi, "err_L": err_L})
+    rows = bin_coverage(cal, "head", {"L": L, "phi": phi, "err_phi": err_phi, "err_L": err_L})
     by_cell = {tuple(r["cell"]): r for r in rows}
     assert len(rows) == 8 and by_cell[(1, 0)]["n"] == 10 and by_cell[(1, 1)]["n"] == 4
     assert by_cell[(1, 0)]["cov_phi"] == pytest.approx(0.7) and by_cell[(1, 0)]["cov_L"] == pytest.approx(0.9)
@@ -60,15 +60,18 @@ def test_coverage_measures_every_calibration_on_the_same_test_drives(tmp_path, m
     cal.write_text(json.dumps(calibration_doc(sha256=file_sha256(model))))
     both = tmp_path / "both.json"
     doc = calibration_doc(seed=1, sha256=file_sha256(model))
-    doc["data"].append({"env": "outdoor", "seeds": [1000], "frames_per_drive": 900, "scores": 800})
+    for scene in SCENES:
+        doc[scene]["data"].append({"env": "outdoor", "seeds": [1000], "frames_per_drive": 900, "scores": 800})
     both.write_text(json.dumps(doc))
     r = fovguard("coverage", "--model", model, "--calibration", cal, "--calibration", both, "--drives", "1",
                  "--frames", "60", "--seed", "5", "--out", tmp_path / "o")
     assert r.returncode == 0, r.stderr
     out = json.loads((tmp_path / "o" / "coverage.json").read_text())
-    assert [(p["calibration_label"], p["env"]) for p in out["panels"]] == [("oval, alpha 0.05", "oval"),
-                                                                        ("oval + outdoor, alpha 0.05", "oval")]
-    n = out["panels"][0]["test_scores"]
-    assert 0 < n <= 60 and all(sum(b["n"] for b in p["bins"]) == n for p in out["panels"])
+    assert [(p["calibration_label"], p["env"], p["scene"]) for p in out["panels"]] == [
+        ("oval, alpha 0.05", "oval", "head"), ("oval, alpha 0.05", "oval", "chain"),
+        ("oval + outdoor, alpha 0.05", "oval", "head"), ("oval + outdoor, alpha 0.05", "oval", "chain")]
+    for p in out["panels"]:  # each scene's test drives in its own panels, the same drives for both calibrations
+        n = next(q["test_scores"] for q in out["panels"] if q["scene"] == p["scene"])
+        assert 0 < n <= 60 and p["test_scores"] == n and sum(b["n"] for b in p["bins"]) == n
     assert out["test_drives"] == {"envs": ["oval"], "seeds": [5], "frames_per_drive": 60}
     assert (tmp_path / "o" / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import deploy.calibrate
-from common.calibration import file_sha256, load_calibration
+from common.calibration import SCENES, file_sha256, load_calibration
 from common.config import FovguardConfig
 from common.mission import OvalRoute, initial_chain
 from conftest import calibration_doc
@@ -96,9 +96,10 @@ def test_calibrations_are_made_once_per_world_and_camera_and_reused(tmp_path, mo
         rendered.append((tuple(envs), seeds, frames, cfg.camera.rgb_noise_std))
         rng = np.random.default_rng(0)
         n = 2000
-        return {envs[0]: {"L": rng.uniform(0.7, 7.5, n), "phi": rng.uniform(-0.5, 0.5, n),
-                          "err_L": rng.exponential(0.05, n), "err_phi": rng.exponential(0.02, n),
-                          "err_mlp": rng.exponential(0.03, n), "hidden": np.array([0])}}
+        return {scene: {envs[0]: {"L": rng.uniform(0.7, 7.5, n), "phi": rng.uniform(-0.5, 0.5, n),
+                                  "err_L": rng.exponential(0.05, n), "err_phi": rng.exponential(0.02, n),
+                                  "err_mlp": rng.exponential(0.03, n), "hidden": np.array([0])}}
+                for scene in SCENES}
 
     monkeypatch.setattr(deploy.calibrate, "render_scores", fake_scores)
     exp = Experiment(tmp_path, model, QUICK, reuse=False, config=None)
@@ -109,7 +110,8 @@ def test_calibrations_are_made_once_per_world_and_camera_and_reused(tmp_path, mo
     assert rendered[-1] == (("oval",), (1000, 1001), 450, 20.0) and noisy != oval
     cals = {a: load_calibration(p) for a, p in oval.items()}
     assert sorted(cals) == [0.05, 0.2] and all(c.model_sha256 == file_sha256(model) for c in cals.values())
-    assert all(a < b for a, b in zip(np.ravel(cals[0.2].q_phi_rad), np.ravel(cals[0.05].q_phi_rad)))
+    assert all(a < b for s in SCENES
+               for a, b in zip(np.ravel(cals[0.2].table(s).q_phi_rad), np.ravel(cals[0.05].table(s).q_phi_rad)))
     again = Experiment(tmp_path, model, QUICK, reuse=False, config=None)  # a later experiment in the same DIR
     assert again.calibrations(DEFAULT) == oval and len(rendered) == 2
     (tmp_path / "calibrations" / "oval-alpha0.2.cal.json").write_text(json.dumps(calibration_doc()))  # not ours

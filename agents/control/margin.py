@@ -21,7 +21,7 @@ from __future__ import annotations
 import bisect
 from pathlib import Path
 
-from common.calibration import Calibration, load_checked
+from common.calibration import Calibration, Scene, load_checked, scene_of
 from common.config import FovguardConfig
 
 # (m_L [m], dm_L/dL [1], dm_L/dphi [m/rad], m_phi [rad], dm_phi/dL [rad/m], dm_phi/dphi [1]) at a state: a plain
@@ -55,9 +55,10 @@ def _blend(nodes: list[float], inv_width: list[float], x: float) -> tuple[int, f
 
 
 class ConformalMargin:
-    """m_L and m_phi of one calibration as smooth functions of the estimated (L, phi) (module docstring)."""
+    """m_L and m_phi of one scene of a calibration as smooth functions of the estimated (L, phi) (module
+    docstring)."""
 
-    def __init__(self, cal: Calibration) -> None:
+    def __init__(self, cal: Calibration, scene: Scene) -> None:
         self.range_nodes, r_touch = _nodes(cal.range_edges_m)
         self.phi_nodes, p_touch = _nodes(cal.abs_phi_edges_rad)
         self._inv_r = [1.0 / (b - a) for a, b in zip(self.range_nodes, self.range_nodes[1:])]
@@ -66,8 +67,9 @@ class ConformalMargin:
         def node_values(q: tuple[tuple[float, ...], ...]) -> list[list[float]]:
             return [[max(q[i][j] for i in ri for j in pj) for pj in p_touch] for ri in r_touch]
 
-        self._q_L = node_values(cal.q_L_m)
-        self._q_phi = node_values(cal.q_phi_rad)
+        table = cal.table(scene)
+        self._q_L = node_values(table.q_L_m)
+        self._q_phi = node_values(table.q_phi_rad)
 
     def at(self, L: float, phi: float) -> MarginValue:
         """(m_L, dm_L/dL, dm_L/dphi, m_phi, dm_phi/dL, dm_phi/dphi) at the estimated state L [m], phi [rad]
@@ -87,9 +89,10 @@ def _interpolate(q: list[list[float]], i: int, j: int, sx: float, dsx: float, sy
     return low + sy * (high - low), dsx * ((b - a) + sy * ((d - c) - (b - a))), dsy * (high - low)
 
 
-def load_margin(cfg: FovguardConfig, model: str | Path | None) -> ConformalMargin | None:
-    """None with cbf.margin 'fixed'; with 'conformal' the margins of cfg.cbf.calibration, refused (CalibrationError,
-    one line) unless made for the model file `model` (None: no model in use, e.g. an oracle) and cfg's settings."""
+def load_margin(cfg: FovguardConfig, model: str | Path | None, leader: int) -> ConformalMargin | None:
+    """None with cbf.margin 'fixed'; with 'conformal' the margins of cfg.cbf.calibration for the follower of robot
+    `leader` (its scene, common.calibration.scene_of), refused (CalibrationError, one line) unless made for the
+    model file `model` (None: no model in use, e.g. an oracle) and cfg's settings."""
     if cfg.cbf.margin != "conformal":
         return None
-    return ConformalMargin(load_checked(cfg.cbf.calibration, cfg, model))
+    return ConformalMargin(load_checked(cfg.cbf.calibration, cfg, model), scene_of(leader))

@@ -5,7 +5,7 @@ noise hits them alike:
 - filter:        CBFFilter.certify (OSQP set up once, updated in place, warm started; its answer
                  KKT-checked, exact_qp when the check fails), fixed margins;
 - conformal:     the same filter with conformal margins (--calibration, else an example grid of
-                 quantiles): the margins and their gradients at each state enter its rows;
+                 quantiles; the chain scene's table): the margins and their gradients at each state enter its rows;
 - exact:         exact_qp alone, the filter's last resort (37 candidate points in plain Python);
 - fresh_setup:   a new OSQP problem set up and solved each call (sparse matrices built per call);
 - rebuilt:       the QP written the way CBF code usually is: a cvxpy problem built each call and
@@ -23,7 +23,15 @@ import numpy as np
 from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows, exact_qp, qp_rows
 from agents.control.formation import FormationController
 from agents.control.margin import ConformalMargin
-from common.calibration import FORMAT, Calibration, DataSource, calibration_settings, default_edges, load_calibration
+from common.calibration import (
+    FORMAT,
+    Calibration,
+    DataSource,
+    SceneTable,
+    calibration_settings,
+    default_edges,
+    load_calibration,
+)
 from common.config import FovguardConfig, load_config
 
 BLOCK = 50
@@ -41,14 +49,15 @@ def example_calibration(cfg: FovguardConfig) -> Calibration:
     r_edges, p_edges = default_edges(cfg)
     shape = (len(r_edges) - 1, len(p_edges) - 1)
     grid = lambda f: tuple(tuple(f(i, j) for j in range(shape[1])) for i in range(shape[0]))  # noqa: E731
-    return Calibration(
-        format=FORMAT, model="example", model_sha256="0" * 64, alpha=0.05, min_scores=1,
-        settings=calibration_settings(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
+    table = SceneTable(
         n=grid(lambda i, j: 100), group=grid(lambda i, j: i * shape[1] + j),
         q_phi_rad=grid(lambda i, j: 0.03 + 0.01 * i + 0.04 * j), q_L_m=grid(lambda i, j: 0.05 * 2 ** i),
         mlp_n=grid(lambda i, j: 100), mlp_q_phi_rad=grid(lambda i, j: 0.1), data=(DataSource(
             env="example", seeds=(0,), frames_per_drive=1, scores=100),),
     )
+    return Calibration(format=FORMAT, model="example", model_sha256="0" * 64, alpha=0.05, min_scores=1,
+                       settings=calibration_settings(cfg), range_edges_m=r_edges, abs_phi_edges_rad=p_edges,
+                       head=table, chain=table)
 
 
 def _states(n: int, seed: int, cfg: FovguardConfig):
@@ -76,7 +85,7 @@ def run(args: argparse.Namespace) -> dict:
     filt = CBFFilter(safe, cfg.cbf, cfg.actuator, cfg.controller)
     cal = load_calibration(args.calibration) if args.calibration else example_calibration(cfg)
     conformal_cbf = load_config(None, {"cbf.margin": "conformal", "cbf.calibration": args.calibration or "example"}).cbf
-    conformal_safe = SafeSet.from_config(cfg.camera, conformal_cbf, ConformalMargin(cal))
+    conformal_safe = SafeSet.from_config(cfg.camera, conformal_cbf, ConformalMargin(cal, "chain"))
     conformal = CBFFilter(conformal_safe, cfg.cbf, cfg.actuator, cfg.controller)
     gamma, d = tuple(cfg.cbf.gamma), cfg.controller.d_m
     ub = np.array([cfg.actuator.v_max_mps, cfg.actuator.w_max_rps])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from common.calibration import SCENES
 from common.config import load_config
 from deploy.cli import UsageError
 from deploy.errors import out_file
@@ -41,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     tmp.write_text(cal.model_dump_json(indent=1) + "\n")
     tmp.replace(out)
     print("\n".join(summary_lines(cal)))
-    print(f"wrote {out} ({sum(d.scores for d in cal.data)} scores from {', '.join(d.env for d in cal.data)} "
-          f"drives, seeds {args.seed}..{args.seed + args.drives - 1})")
+    scores = ", ".join(f"{sum(d.scores for d in cal.table(s).data)} {s}" for s in SCENES)
+    last = args.seed + args.drives - 1
+    print(f"wrote {out} ({scores} scores from {', '.join(envs)} drives, seeds {args.seed}..{last} in each scene)")
     return 0

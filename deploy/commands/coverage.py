@@ -6,7 +6,7 @@ import argparse
 import json
 import time
 
-from common.calibration import CalibrationError, load_checked
+from common.calibration import SCENES, CalibrationError, load_checked
 from common.config import load_config
 from deploy.cli import UsageError
 from deploy.errors import out_dir
@@ -15,7 +15,7 @@ from sim.worlds import ENVS
 
 NAME = "coverage"
 HELP = ("render test drives (seeds the calibrations never used) and measure each bin's coverage of every "
-        "calibration given, per world: DIR/coverage.json and coverage.png")
+        "calibration given, per world and scene of the chain: DIR/coverage.json and coverage.png")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,13 +49,15 @@ def run(args: argparse.Namespace) -> int:
     scores = render_scores(args.model, envs, seeds, args.frames, cfg)
     panels = []
     for path, cal in cals.items():
-        label = " + ".join(d.env for d in cal.data) + f", alpha {cal.alpha:g}"
+        label = " + ".join(d.env for d in cal.chain.data) + f", alpha {cal.alpha:g}"
         for env in envs:
-            rows = bin_coverage(cal, scores[env])
-            panels.append({"calibration": path, "calibration_label": label, "alpha": cal.alpha, "env": env,
-                           "test_scores": int(len(scores[env]["L"])),
-                           "hidden_frames": int(sum(scores[env]["hidden"])), **judge(rows, cal.alpha), "bins": rows})
-            print("\n".join(coverage_lines(path, env, cal, rows)))
+            for scene in SCENES:
+                sc = scores[scene][env]
+                rows = bin_coverage(cal, scene, sc)
+                panels.append({"calibration": path, "calibration_label": label, "alpha": cal.alpha, "env": env,
+                               "scene": scene, "test_scores": int(len(sc["L"])),
+                               "hidden_frames": int(sum(sc["hidden"])), **judge(rows, cal.alpha), "bins": rows})
+                print("\n".join(coverage_lines(path, env, scene, cal, rows)))
     plot_coverage(panels, out / "coverage.png")
     doc = {"model": args.model, "test_drives": {"envs": envs, "seeds": list(seeds), "frames_per_drive": args.frames},
            "wall_s": round(time.monotonic() - t0, 1), "panels": panels}

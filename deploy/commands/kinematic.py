@@ -43,12 +43,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, {**overrides, **calibration_overrides(args.calibration)})
     from agents.control.margin import load_margin
 
-    margin = load_margin(cfg, None)  # the chain's estimator is the noisy oracle: no model to match
+    margins = [load_margin(cfg, None, i - 1) for i in range(1, args.robots)]  # the noisy oracle: no model to match
     out = out_dir(args.out)
     kinds = ("cbf", "baseline") if args.compare else (args.controller,)
     runs, metrics = {}, {}
     for kind in kinds:
-        log = run_chain(cfg, args.robots, kind, margin=margin)
+        log = run_chain(cfg, args.robots, kind, margins=margins)
         runs[kind] = log.arrays()
         metrics[kind] = compute_metrics(runs[kind], cfg, kind, "oracle", args.robots, links=log.links)
     doc = metrics if args.compare else metrics[args.controller]
