@@ -32,7 +32,7 @@ ALPHAS = (0.05, 0.2)
 MARGINS = ("none", "fixed", *(f"conformal {a:g}" for a in ALPHAS))
 START_STEP_M = 0.5  # seed k starts the chain k * START_STEP_M [m] further back along the route
 MIN_SCORES = 50  # calibrate's default: a bin with fewer scores is pooled
-CAL_DRIVES = 120  # per calibration: the experiment calibrates every world and camera it runs (both scenes: about 160 s each)
+CAL_DRIVES = 120  # per calibration: the experiment calibrates every world and camera it runs (both scenes: about 160 s)
 NOISE = (("camera.rgb_noise_std", 20.0), ("camera.depth_noise_std_m", 0.05))
 
 
