@@ -57,7 +57,7 @@ def add_experiment_arguments(p: argparse.ArgumentParser, out_help: str, quick_he
 # Many short drives rather than a few long ones: a drive's frames are correlated (filter, tracker, the scenery
 # behind the leader, the robot ahead), so conformal coverage depends on how many drives there are; 120 drives
 # left bins 8 points off (docs/design.md). 1,200 drives of one world, in each of its two scenes, take about
-# 25 min on 2 cores.
+# half an hour on 2 cores.
 DRIVES = 1200
 DRIVE_FRAMES = 150
 CALIBRATION_SEED = 1000  # calibrate's drives: seeds CALIBRATION_SEED .. + drives - 1
