@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from common.calibration import FORMAT, SCENES, Calibration, CalibrationError, file_sha256, load_calibration
+from common.calibration import FORMAT, SCENES, Calibration, CalibrationError, SceneTable, file_sha256, load_calibration
 from common.config import ConfigError, FovguardConfig, load_config
 from conftest import calibration_doc
 from deploy.commands.launch import add_arguments
@@ -24,7 +24,7 @@ def _write(path: Path, doc) -> Path:
     return path
 
 
-TABLE_KEYS = {"n", "group", "q_phi_rad", "q_L_m", "mlp_n", "mlp_q_phi_rad", "merges", "data"}
+TABLE_KEYS = set(SceneTable.model_fields)
 
 
 def _spoiled(**change) -> dict:
