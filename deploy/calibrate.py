@@ -192,7 +192,7 @@ def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], fr
     tasks = [(scene, env, s, frames) for scene in SCENES for env in envs for s in seeds]
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
     done: dict[Task, dict[str, np.ndarray]] = {}
-    with tqdm(total=len(tasks), unit="drive", desc="calibration drives", disable=not progress) as bar:
+    with tqdm(total=len(tasks), unit="drive", desc="rendered drives", disable=not progress) as bar:
         if workers == 1:
             _init_scorer(str(model), cfg)
             try:
