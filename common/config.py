@@ -108,7 +108,11 @@ class CBFConfig(_Model):
     margin_rad: float = Field(0.05, ge=0.0, lt=0.5, description="fixed margin on the bearing bound [rad]")
     margin_m: float = Field(0.05, ge=0.0, lt=1.0, description="fixed margin on the depth range [m]")
     leader_half_width_m: float = Field(0.1175, ge=0.0, le=1.0, description="half the leader's width [m]")
-    eps: float = Field(1.0e-7, gt=0.0, le=1.0e-2, description="OSQP absolute and relative tolerance")
+    eps: float = Field(
+        1.0e-7, gt=0.0, le=1.0e-2,
+        description="OSQP absolute and relative tolerance: how soon OSQP names the active set, whose exact point"
+        " the filter returns (agents/control/cbf.py), not the accuracy of the answer",
+    )
     max_iter: int = Field(4000, ge=10, le=100000)
 
     @model_validator(mode="after")

@@ -5,12 +5,15 @@ from collections import Counter
 
 import cvxpy as cp
 import numpy as np
+import osqp
 import pytest
+from scipy import sparse
 from scipy.optimize import linprog
 
 from agents.control.cbf import (
     CBFFilter,
     Measurement,
+    OSQPProblem,
     PassThroughFilter,
     SafeSet,
     constraint_rows,
@@ -401,3 +404,33 @@ def test_random_states_feasible_answers_are_exact_and_infeasible_ones_match_the_
     assert err["violation"] <= 1e-6
     assert err["from_optimum"] <= 1e-5 and err["exact_from_optimum"] <= 1e-5
     assert err["relaxed_from_reference"] <= 1e-5
+
+
+def test_the_solver_handle_answers_as_osqps_own_update_and_solve():
+    """OSQPProblem skips osqp's Python wrappers: on the same sequence of updates (warm starts carried
+    over) its status, x and y are those of OSQP.update + OSQP.solve bit for bit, and it still sees the
+    settings changed through it (an osqp release that moves the solver object fails here)."""
+    rng = np.random.default_rng(7)
+    P = sparse.csc_matrix(np.diag(P_DIAG))
+    A = sparse.csc_matrix((np.ones(10), np.array([0, 2, 3, 4, 5, 1, 2, 3, 4, 5]), np.array([0, 5, 10])), shape=(6, 2))
+    l0, u = np.concatenate([-UB, np.zeros(4)]), np.concatenate([UB, np.full(4, 1e20)])
+    settings = dict(verbose=False, eps_abs=CFG.cbf.eps, eps_rel=CFG.cbf.eps, max_iter=CFG.cbf.max_iter,
+                    polishing=False, warm_starting=True, check_termination=5)
+    handle, public = OSQPProblem(P, A, l0, u, **settings), osqp.OSQP()
+    public.setup(P, np.zeros(2), A, l0, u, **settings)
+    statuses = Counter()
+    states = _uniform_states(150, rng) + _edge_states(150, rng)
+    for k, (m, u_l, nominal) in enumerate(states):
+        if k == 200:  # the last 100 states with few iterations: unsolved answers must match too
+            handle.update_settings(max_iter=10)
+            public.update_settings(max_iter=10)
+        G, b, _ = constraint_rows(m, u_l, SAFE, CFG.cbf.gamma, CFG.controller.d_m)
+        Ax, lower, q = np.array([1.0, *G[0::2], 1.0, *G[1::2]]), np.concatenate([-UB, b]), -np.asarray(P_DIAG) * nominal
+        status_val, status, x, y = handle.solve(q, lower, Ax)
+        public.update(q=q, l=lower, Ax=Ax)
+        res = public.solve(raise_error=False)
+        assert (status_val, status) == (res.info.status_val, res.info.status)
+        assert np.array_equal(x, res.x, equal_nan=True) and np.array_equal(y, res.y, equal_nan=True)
+        statuses[status] += 1
+    print(f"\nstatuses compared: {dict(statuses)}")
+    assert statuses["solved"] > 0 and len(statuses) >= 2, statuses  # more than one kind of answer compared

@@ -118,6 +118,36 @@ _ROW_TOL = 1e-9  # exact points: a row a u >= c holds to _ROW_TOL (1 + |c|), a m
 Row = tuple[float, float, float]  # (a0, a1, c): the half-plane a0 v + a1 omega >= c
 
 
+class OSQPProblem:
+    """An OSQP problem set up once by osqp's `OSQP.setup`, then updated and solved each call through the
+    solver object that `OSQP.update` and `OSQP.solve` themselves call (osqp 1.1).
+
+    Those two wrappers add about 25 us of Python to every call (bounds clamped again, a derivative cache
+    kept, a namespace built of every info field) on top of the 26 us the update and solve take; the
+    answers are the same bit for bit (tests/test_cbf.py). The lower bounds must be finite (they are: the
+    box and the barrier rows), since the wrapper's clamping to OSQP's infinity is skipped.
+    """
+
+    def __init__(
+        self, P: sparse.csc_matrix, A: sparse.csc_matrix, lower: np.ndarray, upper: np.ndarray, **settings
+    ) -> None:
+        self._prob = osqp.OSQP()
+        self._prob.setup(P, np.zeros(P.shape[0]), A, lower, upper, **settings)
+        self._solver = self._prob._solver  # the osqp.ext_builtin.OSQPSolver that OSQP wraps
+
+    def update_settings(self, **settings) -> None:
+        self._prob.update_settings(**settings)
+
+    def solve(self, q: np.ndarray, lower: np.ndarray, Ax: np.ndarray) -> tuple[int, str, np.ndarray, np.ndarray]:
+        """(status_val, status, x, y) after replacing q, the lower bounds and A's nonzeros (same pattern);
+        x and y are OSQP's own arrays, valid until the next solve."""
+        s = self._solver
+        s.update_data_vec(q=q, l=lower, u=None)
+        s.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
+        s.solve()
+        return s.info.status_val, s.info.status, s.solution.x, s.solution.y
+
+
 def _finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
 
@@ -282,19 +312,16 @@ class CBFFilter:
         )
         # Hard QP: x = [v, w]; rows 0-1 box, rows 2-5 barriers. Every G entry stored explicitly
         # (even when 0) so that the sparsity pattern never changes and Ax can be updated in place.
-        self._hard = osqp.OSQP()
         P = sparse.csc_matrix(np.diag(self._w))
         A = sparse.csc_matrix(
             (np.ones(10), np.array([0, 2, 3, 4, 5, 1, 2, 3, 4, 5]), np.array([0, 5, 10])), shape=(6, 2)
         )
         self._hard_l = np.concatenate([-self._ub, np.zeros(4)])
-        self._hard_u = np.concatenate([self._ub, np.full(4, self._INF)])
-        self._hard.setup(P, np.zeros(2), A, self._hard_l, self._hard_u, **settings)
+        self._hard = OSQPProblem(P, A, self._hard_l, np.concatenate([self._ub, np.full(4, self._INF)]), **settings)
         self._hard_Ax = np.ones(10)
         # Relaxed QP: x = [v, w, s1..s4]; cost 1/2 (u - u_nom)' P (u - u_nom) + slack_weight/2 |s|^2.
         # Rows 0-1 box on u, rows 2-5 G u + s >= b, rows 6-9 s >= 0. It runs only when the hard QP
         # is infeasible, so it may take more ADMM iterations; polishing makes its answer exact.
-        self._soft = osqp.OSQP()
         rho = cbf.slack_weight
         Ps = sparse.csc_matrix(np.diag([*self._w, rho, rho, rho, rho]))
         idx = [0, 2, 3, 4, 5, 1, 2, 3, 4, 5] + [r for j in range(4) for r in (2 + j, 6 + j)]
@@ -302,10 +329,9 @@ class CBFFilter:
         vals = np.ones(len(idx))
         As = sparse.csc_matrix((vals, np.array(idx), np.array(ptr)), shape=(10, 6))
         self._soft_l = np.concatenate([-self._ub, np.zeros(8)])
-        self._soft_u = np.concatenate([self._ub, np.full(8, self._INF)])
         self._soft_Ax = vals.copy()
         soft = {**settings, "eps_abs": 1e-5, "eps_rel": 1e-5, "polishing": True, "max_iter": 20 * cbf.max_iter}
-        self._soft.setup(Ps, np.zeros(6), As, self._soft_l, self._soft_u, **soft)
+        self._soft = OSQPProblem(Ps, As, self._soft_l, np.concatenate([self._ub, np.full(8, self._INF)]), **soft)
 
     def _hard_solve(
         self, G: list[float], b: list[float], nominal: tuple[float, float]
@@ -316,22 +342,21 @@ class CBFFilter:
         self._hard_Ax[1:5] = G[0::2]
         self._hard_Ax[6:10] = G[1::2]
         self._hard_l[2:] = b
-        self._hard.update(q=self._q, l=self._hard_l, Ax=self._hard_Ax)
-        res = self._hard.solve(raise_error=False)
+        status_val, status, _, y = self._hard.solve(self._q, self._hard_l, self._hard_Ax)
         rows = qp_rows(G, b, self._box)
-        if res.info.status_val in _SOLVED:
-            y = res.y.tolist()  # box rows 0-1 (> 0: upper bound active, < 0: lower), barriers 2-5 (< 0: active)
+        if status_val in _SOLVED:
+            y = y.tolist()  # box rows 0-1 (> 0: upper bound active, < 0: lower), barriers 2-5 (< 0: active)
             barriers = tuple(yj < -1e-9 for yj in y[2:])
             active = [j for j in range(4) if barriers[j]]
             active += [4 + 2 * i + (y[i] < 0.0) for i in range(2) if abs(y[i]) > 1e-9]  # qp_rows' box order
             u = certified_point(self._w, nominal, rows, active)
             if u is not None:
-                return u, barriers, res.info.status
+                return u, barriers, status
         u = exact_qp(self._w, nominal, rows)
         tight = (False,) * 4 if u is None else tuple(
             a0 * u[0] + a1 * u[1] - c <= _ROW_TOL * (1.0 + abs(c)) for a0, a1, c in rows[:4]
         )
-        return u, tight, f"exact ({res.info.status})"
+        return u, tight, f"exact ({status})"
 
     def certify(self, nominal: np.ndarray, meas: Measurement, u_leader: np.ndarray) -> FilterResult:
         """The box-feasible command closest to `nominal` that keeps the barriers invariant; never raises."""
@@ -357,16 +382,15 @@ class CBFFilter:
             Axs[6:10] = G[1::2]
             self._soft_l[2:6] = b
             self._soft_q[:2] = self._q
-            self._soft.update(q=self._soft_q, l=self._soft_l, Ax=Axs)
-            res = self._soft.solve(raise_error=False)
-            if res.info.status_val not in _SOLVED:
-                return _stop(np.array([nv, nw]), h, f"fallback_stop ({res.info.status})")
-            u = float(res.x[0]), float(res.x[1])
+            status_val, soft_status, x, y = self._soft.solve(self._soft_q, self._soft_l, Axs)
+            if status_val not in _SOLVED:
+                return _stop(np.array([nv, nw]), h, f"fallback_stop ({soft_status})")
+            u = float(x[0]), float(x[1])
             if not _finite(*u):
                 return _stop(np.array([nv, nw]), h, "fallback_stop (non-finite solution)")
-            active = tuple(abs(float(y)) > 1e-9 for y in res.y[2:6])
-            slack = max(0.0, float(max(res.x[2:])))
-            status = f"relaxed ({res.info.status})"
+            active = tuple(abs(float(yj)) > 1e-9 for yj in y[2:6])
+            slack = max(0.0, float(max(x[2:])))
+            status = f"relaxed ({soft_status})"
         v, w = min(max(u[0], -vm), vm), min(max(u[1], -wm), wm)
         return FilterResult(
             u=np.array([v, w]), u_nominal=np.array([nv, nw]), h=h, active=active,
