@@ -270,3 +270,15 @@ def test_bad_endpoints_are_refused_before_any_session(tmp_path):
     refused(["agent", "--id", "0", "--estimator", "oracle", "--insecure", "--connect", "tcp/nonsense"], "tcp/nonsense")
     refused(["sim", "--robots", "2", "--insecure", "--listen", "tcp/127.0.0.1:99999"], "tcp/127.0.0.1:99999")
     refused(["agent", "--id", "0", "--estimator", "oracle", "--insecure", "--listen", "tcp/127.0.0.1:7447"], "--listen")
+
+
+def test_the_command_line_is_built_without_the_heavy_libraries():
+    """Every `fovguard` call builds the parser of every command, so a refusal or --help must not wait for
+    torch, the viewer, plotting, the simulator or the solvers (seconds of imports): a command imports them
+    in its run, after its checks."""
+    heavy = ("torch", "rerun", "matplotlib", "pybullet", "cvxpy", "osqp")
+    code = ("import sys; from deploy.cli import build_parser; build_parser(); "
+            f"print(' '.join(m for m in {heavy!r} if m in sys.modules))")
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == [], f"imported by building the parser: {res.stdout.strip()}"

@@ -20,9 +20,6 @@ import time
 
 import numpy as np
 
-from agents.control.cbf import CBFFilter, Measurement, SafeSet, constraint_rows, exact_qp, qp_rows
-from agents.control.formation import FormationController
-from agents.control.margin import ConformalMargin
 from common.calibration import (
     FORMAT,
     Calibration,
@@ -61,6 +58,9 @@ def example_calibration(cfg: FovguardConfig) -> Calibration:
 
 
 def _states(n: int, seed: int, cfg: FovguardConfig):
+    from agents.control.cbf import Measurement
+    from agents.control.formation import FormationController
+
     rng = np.random.default_rng(seed)
     ctrl = FormationController(cfg.controller)
     for _ in range(n):
@@ -76,9 +76,12 @@ def _stats(us: list[float]) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    import cvxpy as cp
+    import cvxpy as cp  # the solvers and the filter: only for this target
     import osqp
     from scipy import sparse
+
+    from agents.control.cbf import CBFFilter, SafeSet, constraint_rows, exact_qp, qp_rows
+    from agents.control.margin import ConformalMargin
 
     cfg = FovguardConfig()
     safe = SafeSet.from_config(cfg.camera, cfg.cbf)

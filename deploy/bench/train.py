@@ -16,12 +16,7 @@ import statistics
 import time
 
 import numpy as np
-import torch
 
-from agents.perception.augment import Augmenter
-from agents.perception.datasets import AugmentedImages, collate
-from agents.perception.mlp import BearingMLP
-from agents.perception.train import reuse_freed_memory, torch_threads, train_step
 from common.config import FovguardConfig
 from common.labels import BearingClasses
 from deploy.cli import UsageError
@@ -44,6 +39,13 @@ def _usage() -> tuple[float, float, int]:
 def run(args: argparse.Namespace) -> dict:
     if min(args.batch) < 1 or args.steps < 1 or args.threads < 1:
         raise UsageError("--batch, --steps and --threads must be >= 1")
+    import torch  # torch and the training code: only for this target
+
+    from agents.perception.augment import Augmenter
+    from agents.perception.datasets import AugmentedImages, collate
+    from agents.perception.mlp import BearingMLP
+    from agents.perception.train import reuse_freed_memory, torch_threads, train_step
+
     cfg = FovguardConfig()
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
     size = cfg.estimator.image_size_px

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from agents.node import require_model
-from deploy.nodes import run_agent
 from deploy.run_config import add_calibration_argument, add_config_arguments, calibration_overrides, config_from_args
 
 NAME = "agent"
@@ -24,7 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.node import require_model  # the robot's code: only for this command
     from deploy.cli import UsageError
+    from deploy.nodes import run_agent
 
     if args.id < 0 or (args.leader is not None and (args.leader < 0 or args.leader == args.id)):
         raise UsageError("--id must be >= 0 and --leader another robot's index")

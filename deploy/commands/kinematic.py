@@ -9,10 +9,7 @@ from common.config import load_config
 from common.messages import MAX_ROBOTS
 from deploy.cli import UsageError
 from deploy.errors import out_dir
-from deploy.kinematic import run_chain
 from deploy.run_config import add_calibration_argument, calibration_overrides
-from sim.metrics import compute_metrics
-from sim.plots import plot_pairs
 
 NAME = "kinematic"
 HELP = "run the kinematic chain (no rendering) through the stage schedule; writes metrics.json and pairs.png"
@@ -41,7 +38,10 @@ def run(args: argparse.Namespace) -> int:
         ) if val is not None
     }
     cfg = load_config(args.config, {**overrides, **calibration_overrides(args.calibration)})
-    from agents.control.margin import load_margin
+    from agents.control.margin import load_margin  # the chain, metrics and plots: after the checks
+    from deploy.kinematic import run_chain
+    from sim.metrics import compute_metrics
+    from sim.plots import plot_pairs
 
     margins = [load_margin(cfg, None, i - 1) for i in range(1, args.robots)]  # the noisy oracle: no model to match
     out = out_dir(args.out)
