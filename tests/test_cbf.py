@@ -11,6 +11,7 @@ from scipy import sparse
 from scipy.optimize import linprog
 
 from agents.control.cbf import (
+    _SOLVED,
     CBFFilter,
     Measurement,
     OSQPProblem,
@@ -135,6 +136,8 @@ def test_infeasible_instance_gives_finite_command_and_slack():
     (Measurement(math.nan, 0.0, 0.0), np.array([0.1, 0.0])),
     (Measurement(1.5, 0.0, math.inf), np.array([0.1, 0.0])),
     (Measurement(1.5, 0.0, 0.0), np.array([math.nan, 0.0])),
+    (Measurement(1.5, 0.0, 0.0), np.array([math.inf, -math.inf])),  # infinities that a sum must not cancel
+    (Measurement(1.5, 1.7e308, 0.0), np.array([1.7e308, 0.0])),  # finite, absurd: their sum overflows
 ])
 def test_bad_input_stops_instead_of_nan(bad):
     m, nominal = bad
@@ -426,11 +429,12 @@ def test_the_solver_handle_answers_as_osqps_own_update_and_solve():
             public.update_settings(max_iter=10)
         G, b, _ = constraint_rows(m, u_l, SAFE, CFG.cbf.gamma, CFG.controller.d_m)
         Ax, lower, q = np.array([1.0, *G[0::2], 1.0, *G[1::2]]), np.concatenate([-UB, b]), -np.asarray(P_DIAG) * nominal
-        status_val, status, x, y = handle.solve(q, lower, Ax)
+        status_val = handle.solve(q, lower, Ax)
         public.update(q=q, l=lower, Ax=Ax)
         res = public.solve(raise_error=False)
-        assert (status_val, status) == (res.info.status_val, res.info.status)
-        assert np.array_equal(x, res.x, equal_nan=True) and np.array_equal(y, res.y, equal_nan=True)
-        statuses[status] += 1
+        assert (status_val, handle.status) == (res.info.status_val, res.info.status)
+        assert _SOLVED.get(status_val, handle.status) == handle.status  # the filter's names of solved answers
+        assert np.array_equal(handle.x, res.x, equal_nan=True) and np.array_equal(handle.y, res.y, equal_nan=True)
+        statuses[handle.status] += 1
     print(f"\nstatuses compared: {dict(statuses)}")
     assert statuses["solved"] > 0 and len(statuses) >= 2, statuses  # more than one kind of answer compared

@@ -95,7 +95,7 @@ class SafeSet:
         return self.r / (L * L + self.r * self.r) if self.r > 0.0 else 0.0
 
 
-@dataclass
+@dataclass(slots=True)
 class FilterResult:
     """A certified command and how it was obtained."""
 
@@ -113,7 +113,7 @@ class SafetyFilter(Protocol):
     def certify(self, nominal: np.ndarray, meas: Measurement, u_leader: np.ndarray) -> FilterResult: ...
 
 
-_SOLVED = (1, 2)  # OSQP status_val: solved, solved inaccurate
+_SOLVED = {1: "solved", 2: "solved inaccurate"}  # OSQP's status_val and status of its two solved answers
 _ROW_TOL = 1e-9  # exact points: a row a u >= c holds to _ROW_TOL (1 + |c|), a multiplier is >= -_ROW_TOL
 Row = tuple[float, float, float]  # (a0, a1, c): the half-plane a0 v + a1 omega >= c
 
@@ -138,18 +138,36 @@ class OSQPProblem:
     def update_settings(self, **settings) -> None:
         self._prob.update_settings(**settings)
 
-    def solve(self, q: np.ndarray, lower: np.ndarray, Ax: np.ndarray) -> tuple[int, str, np.ndarray, np.ndarray]:
-        """(status_val, status, x, y) after replacing q, the lower bounds and A's nonzeros (same pattern);
-        x and y are OSQP's own arrays, valid until the next solve."""
+    def solve(self, q: np.ndarray, lower: np.ndarray, Ax: np.ndarray) -> int:
+        """OSQP's status_val after replacing q, the lower bounds and A's nonzeros (same pattern)."""
         s = self._solver
-        s.update_data_vec(q=q, l=lower, u=None)
-        s.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
+        s.update_data_vec(q, lower, None)  # (q, l, u); positional: pybind11's keyword matching costs a microsecond
+        s.update_data_mat(None, None, Ax, None)  # (P_x, P_i, A_x, A_i)
         s.solve()
-        return s.info.status_val, s.info.status, s.solution.x, s.solution.y
+        return s.info.status_val
+
+    @property
+    def status(self) -> str:
+        """OSQP's status of the last solve (e.g. "solved", "maximum iterations reached")."""
+        return self._solver.info.status
+
+    @property
+    def x(self) -> np.ndarray:
+        """The last primal solution (OSQP's own array, valid until the next solve)."""
+        return self._solver.solution.x
+
+    @property
+    def y(self) -> np.ndarray:
+        """The last dual solution (OSQP's own array, valid until the next solve)."""
+        return self._solver.solution.y
 
 
 def _finite(*xs: float) -> bool:
-    return all(math.isfinite(x) for x in xs)
+    """All finite; also False when their sum overflows (|x| near 1e308, no state or command of a robot)."""
+    try:
+        return math.isfinite(math.fsum(xs))  # C, and silent for numpy floats, unlike sum
+    except (OverflowError, ValueError):  # fsum's answers to an overflowing sum and to inf - inf
+        return False
 
 
 def _stop(nominal: np.ndarray, h: tuple, status: str) -> FilterResult:
@@ -339,19 +357,24 @@ class CBFFilter:
         """(u, active barriers, status) of the hard QP: the point of the active set OSQP's duals name
         when OSQP says solved (accurate or not) and that point passes the KKT check, else exact_qp's
         answer (u None: infeasible)."""
-        self._hard_Ax[1:5] = G[0::2]
-        self._hard_Ax[6:10] = G[1::2]
-        self._hard_l[2:] = b
-        status_val, status, _, y = self._hard.solve(self._q, self._hard_l, self._hard_Ax)
+        Ax, lower = self._hard_Ax, self._hard_l  # A column-major: v column rows 0, 2-5, omega column rows 1, 2-5
+        Ax[1], Ax[2], Ax[3], Ax[4], Ax[6], Ax[7], Ax[8], Ax[9] = G[0], G[2], G[4], G[6], G[1], G[3], G[5], G[7]
+        lower[2], lower[3], lower[4], lower[5] = b
+        status_val = self._hard.solve(self._q, lower, Ax)
         rows = qp_rows(G, b, self._box)
         if status_val in _SOLVED:
-            y = y.tolist()  # box rows 0-1 (> 0: upper bound active, < 0: lower), barriers 2-5 (< 0: active)
-            barriers = tuple(yj < -1e-9 for yj in y[2:])
+            # duals: box rows 0-1 (> 0: upper bound active, < 0: lower), barrier rows 2-5 (< 0: active)
+            yv, yw, y1, y2, y3, y4 = self._hard.y.tolist()
+            barriers = (y1 < -1e-9, y2 < -1e-9, y3 < -1e-9, y4 < -1e-9)
             active = [j for j in range(4) if barriers[j]]
-            active += [4 + 2 * i + (y[i] < 0.0) for i in range(2) if abs(y[i]) > 1e-9]  # qp_rows' box order
+            if abs(yv) > 1e-9:
+                active.append(4 if yv > 0.0 else 5)  # qp_rows' box order: v <= v_max, v >= -v_max, omega ...
+            if abs(yw) > 1e-9:
+                active.append(6 if yw > 0.0 else 7)
             u = certified_point(self._w, nominal, rows, active)
             if u is not None:
-                return u, barriers, status
+                return u, barriers, _SOLVED[status_val]
+        status = self._hard.status
         u = exact_qp(self._w, nominal, rows)
         tight = (False,) * 4 if u is None else tuple(
             a0 * u[0] + a1 * u[1] - c <= _ROW_TOL * (1.0 + abs(c)) for a0, a1, c in rows[:4]
@@ -382,15 +405,17 @@ class CBFFilter:
             Axs[6:10] = G[1::2]
             self._soft_l[2:6] = b
             self._soft_q[:2] = self._q
-            status_val, soft_status, x, y = self._soft.solve(self._soft_q, self._soft_l, Axs)
+            soft = self._soft
+            status_val = soft.solve(self._soft_q, self._soft_l, Axs)
             if status_val not in _SOLVED:
-                return _stop(np.array([nv, nw]), h, f"fallback_stop ({soft_status})")
+                return _stop(np.array([nv, nw]), h, f"fallback_stop ({soft.status})")
+            x, y = soft.x, soft.y
             u = float(x[0]), float(x[1])
             if not _finite(*u):
                 return _stop(np.array([nv, nw]), h, "fallback_stop (non-finite solution)")
             active = tuple(abs(float(yj)) > 1e-9 for yj in y[2:6])
             slack = max(0.0, float(max(x[2:])))
-            status = f"relaxed ({soft_status})"
+            status = f"relaxed ({_SOLVED[status_val]})"
         v, w = min(max(u[0], -vm), vm), min(max(u[1], -wm), wm)
         return FilterResult(
             u=np.array([v, w]), u_nominal=np.array([nv, nw]), h=h, active=active,

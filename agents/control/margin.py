@@ -68,8 +68,12 @@ class ConformalMargin:
             return [[max(q[i][j] for i in ri for j in pj) for pj in p_touch] for ri in r_touch]
 
         table = cal.table(scene)
-        self._q_L = node_values(table.q_L_m)
-        self._q_phi = node_values(table.q_phi_rad)
+        q_L, q_phi = node_values(table.q_L_m), node_values(table.q_phi_rad)
+        # per cell between nodes (i, j) and (i + 1, j + 1): the corner values of m_L, then of m_phi, at
+        # (x, y) = (0, 0), (1, 0), (0, 1), (1, 1)
+        corners = lambda i, j: ((i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1))  # noqa: E731
+        self._cells = [[tuple(q[a][b] for q in (q_L, q_phi) for a, b in corners(i, j))
+                        for j in range(len(self.phi_nodes) - 1)] for i in range(len(self.range_nodes) - 1)]
 
     def at(self, L: float, phi: float) -> MarginValue:
         """(m_L, dm_L/dL, dm_L/dphi, m_phi, dm_phi/dL, dm_phi/dphi) at the estimated state L [m], phi [rad]
@@ -78,15 +82,11 @@ class ConformalMargin:
         sign = -1.0 if phi < 0.0 else 1.0
         j, sy, dsy = _blend(self.phi_nodes, self._inv_p, sign * phi)
         dsy *= sign  # d|phi|/dphi
-        return _interpolate(self._q_L, i, j, sx, dsx, sy, dsy) + _interpolate(self._q_phi, i, j, sx, dsx, sy, dsy)
-
-
-def _interpolate(q: list[list[float]], i: int, j: int, sx: float, dsx: float, sy: float,
-                 dsy: float) -> tuple[float, float, float]:
-    """(m, dm/dx, dm/dy) of the node values q between nodes (i, j) and (i + 1, j + 1) with blend weights sx, sy."""
-    a, b, c, d = q[i][j], q[i + 1][j], q[i][j + 1], q[i + 1][j + 1]  # (x, y) = (0, 0), (1, 0), (0, 1), (1, 1)
-    low, high = a + sx * (b - a), c + sx * (d - c)  # along x at the lower and the upper y node
-    return low + sy * (high - low), dsx * ((b - a) + sy * ((d - c) - (b - a))), dsy * (high - low)
+        a, b, c, d, e, f, g, h = self._cells[i][j]
+        low, high = a + sx * (b - a), c + sx * (d - c)  # m_L along L at the lower and the upper |phi| node
+        low2, high2 = e + sx * (f - e), g + sx * (h - g)  # the same for m_phi
+        return (low + sy * (high - low), dsx * ((b - a) + sy * ((d - c) - (b - a))), dsy * (high - low),
+                low2 + sy * (high2 - low2), dsx * ((f - e) + sy * ((h - g) - (f - e))), dsy * (high2 - low2))
 
 
 def load_margin(cfg: FovguardConfig, model: str | Path | None, leader: int) -> ConformalMargin | None:
