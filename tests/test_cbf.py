@@ -7,7 +7,6 @@ import cvxpy as cp
 import numpy as np
 import osqp
 import pytest
-from scipy import sparse
 from scipy.optimize import linprog
 
 from agents.control.cbf import (
@@ -19,6 +18,7 @@ from agents.control.cbf import (
     SafeSet,
     constraint_rows,
     exact_qp,
+    hard_qp,
     make_filter,
     qp_rows,
 )
@@ -414,11 +414,7 @@ def test_the_solver_handle_answers_as_osqps_own_update_and_solve():
     over) its status, x and y are those of OSQP.update + OSQP.solve bit for bit, and it still sees the
     settings changed through it (an osqp release that moves the solver object fails here)."""
     rng = np.random.default_rng(7)
-    P = sparse.csc_matrix(np.diag(P_DIAG))
-    A = sparse.csc_matrix((np.ones(10), np.array([0, 2, 3, 4, 5, 1, 2, 3, 4, 5]), np.array([0, 5, 10])), shape=(6, 2))
-    l0, u = np.concatenate([-UB, np.zeros(4)]), np.concatenate([UB, np.full(4, 1e20)])
-    settings = dict(verbose=False, eps_abs=CFG.cbf.eps, eps_rel=CFG.cbf.eps, max_iter=CFG.cbf.max_iter,
-                    polishing=False, warm_starting=True, check_termination=5)
+    P, A, l0, u, settings = hard_qp(tuple(P_DIAG), tuple(UB), CFG.cbf)
     handle, public = OSQPProblem(P, A, l0, u, **settings), osqp.OSQP()
     public.setup(P, np.zeros(2), A, l0, u, **settings)
     statuses = Counter()

@@ -114,6 +114,7 @@ class SafetyFilter(Protocol):
 
 
 _SOLVED = {1: "solved", 2: "solved inaccurate"}  # OSQP's status_val and status of its two solved answers
+_INF = 1.0e20  # the upper bound of the barrier rows and slacks (OSQP treats it as infinite)
 _ROW_TOL = 1e-9  # exact points: a row a u >= c holds to _ROW_TOL (1 + |c|), a multiplier is >= -_ROW_TOL
 Row = tuple[float, float, float]  # (a0, a1, c): the half-plane a0 v + a1 omega >= c
 
@@ -284,6 +285,23 @@ def certified_point(
     return pt[0], pt[1]
 
 
+def hard_qp(
+    weights: tuple[float, float], box: tuple[float, float], cbf: CBFConfig
+) -> tuple[sparse.csc_matrix, sparse.csc_matrix, np.ndarray, np.ndarray, dict]:
+    """(P, A, lower, upper, OSQP settings) of the filter's hard QP at setup: x = [v m/s, omega rad/s], cost
+    1/2 x' diag(weights) x + q' x; rows 0-1 the box |v| <= box[0], |omega| <= box[1], rows 2-5 the barriers
+    G x >= b (placeholders here: each call sets q, b and G). Every G entry is stored explicitly (even when
+    0) so that the sparsity pattern never changes and A's nonzeros can be replaced in place, column-major:
+    v column rows 0, 2-5, omega column rows 1, 2-5."""
+    P = sparse.csc_matrix(np.diag(weights))
+    A = sparse.csc_matrix((np.ones(10), np.array([0, 2, 3, 4, 5, 1, 2, 3, 4, 5]), np.array([0, 5, 10])), shape=(6, 2))
+    ub = np.array(box)
+    lower, upper = np.concatenate([-ub, np.zeros(4)]), np.concatenate([ub, np.full(4, _INF)])
+    settings = dict(verbose=False, eps_abs=cbf.eps, eps_rel=cbf.eps, max_iter=cbf.max_iter,
+                    polishing=False, warm_starting=True, check_termination=5)
+    return P, A, lower, upper, settings
+
+
 class PassThroughFilter:
     """The baseline: returns the nominal command (clipped to the actuator box) with barrier values."""
 
@@ -313,8 +331,6 @@ class CBFFilter:
     whether the relaxed QP is needed.
     """
 
-    _INF = 1.0e20
-
     def __init__(self, safe: SafeSet, cbf: CBFConfig, actuator: ActuatorConfig, controller: ControllerConfig) -> None:
         self.safe = safe
         self.gamma = tuple(cbf.gamma)
@@ -324,18 +340,8 @@ class CBFFilter:
         self._box = (actuator.v_max_mps, actuator.w_max_rps)
         self._q = np.zeros(2)
         self._soft_q = np.zeros(6)
-        settings = dict(
-            verbose=False, eps_abs=cbf.eps, eps_rel=cbf.eps, max_iter=cbf.max_iter,
-            polishing=False, warm_starting=True, check_termination=5,
-        )
-        # Hard QP: x = [v, w]; rows 0-1 box, rows 2-5 barriers. Every G entry stored explicitly
-        # (even when 0) so that the sparsity pattern never changes and Ax can be updated in place.
-        P = sparse.csc_matrix(np.diag(self._w))
-        A = sparse.csc_matrix(
-            (np.ones(10), np.array([0, 2, 3, 4, 5, 1, 2, 3, 4, 5]), np.array([0, 5, 10])), shape=(6, 2)
-        )
-        self._hard_l = np.concatenate([-self._ub, np.zeros(4)])
-        self._hard = OSQPProblem(P, A, self._hard_l, np.concatenate([self._ub, np.full(4, self._INF)]), **settings)
+        P, A, self._hard_l, upper, settings = hard_qp(self._w, self._box, cbf)
+        self._hard = OSQPProblem(P, A, self._hard_l, upper, **settings)
         self._hard_Ax = np.ones(10)
         # Relaxed QP: x = [v, w, s1..s4]; cost 1/2 (u - u_nom)' P (u - u_nom) + slack_weight/2 |s|^2.
         # Rows 0-1 box on u, rows 2-5 G u + s >= b, rows 6-9 s >= 0. It runs only when the hard QP
@@ -349,7 +355,7 @@ class CBFFilter:
         self._soft_l = np.concatenate([-self._ub, np.zeros(8)])
         self._soft_Ax = vals.copy()
         soft = {**settings, "eps_abs": 1e-5, "eps_rel": 1e-5, "polishing": True, "max_iter": 20 * cbf.max_iter}
-        self._soft = OSQPProblem(Ps, As, self._soft_l, np.concatenate([self._ub, np.full(8, self._INF)]), **soft)
+        self._soft = OSQPProblem(Ps, As, self._soft_l, np.concatenate([self._ub, np.full(8, _INF)]), **soft)
 
     def _hard_solve(
         self, G: list[float], b: list[float], nominal: tuple[float, float]
