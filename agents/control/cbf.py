@@ -285,6 +285,12 @@ def certified_point(
     return pt[0], pt[1]
 
 
+def _settings(cbf: CBFConfig) -> dict:
+    """OSQP settings of the hard QP (the relaxed one changes tolerance, polishing and iterations)."""
+    return dict(verbose=False, eps_abs=cbf.eps, eps_rel=cbf.eps, max_iter=cbf.max_iter,
+                polishing=False, warm_starting=True, check_termination=5)
+
+
 def hard_qp(
     weights: tuple[float, float], box: tuple[float, float], cbf: CBFConfig
 ) -> tuple[sparse.csc_matrix, sparse.csc_matrix, np.ndarray, np.ndarray, dict]:
@@ -297,8 +303,23 @@ def hard_qp(
     A = sparse.csc_matrix((np.ones(10), np.array([0, 2, 3, 4, 5, 1, 2, 3, 4, 5]), np.array([0, 5, 10])), shape=(6, 2))
     ub = np.array(box)
     lower, upper = np.concatenate([-ub, np.zeros(4)]), np.concatenate([ub, np.full(4, _INF)])
-    settings = dict(verbose=False, eps_abs=cbf.eps, eps_rel=cbf.eps, max_iter=cbf.max_iter,
-                    polishing=False, warm_starting=True, check_termination=5)
+    return P, A, lower, upper, _settings(cbf)
+
+
+def relaxed_qp(
+    weights: tuple[float, float], box: tuple[float, float], cbf: CBFConfig
+) -> tuple[sparse.csc_matrix, sparse.csc_matrix, np.ndarray, np.ndarray, dict]:
+    """(P, A, lower, upper, OSQP settings) of the relaxed QP, used only when the hard one is infeasible:
+    x = [v, omega, s1..s4], cost 1/2 (u - u_nom)' diag(weights) (u - u_nom) + slack_weight/2 |s|^2; rows
+    0-1 the box on u, rows 2-5 G u + s >= b, rows 6-9 s >= 0 (A's first ten nonzeros laid out as hard_qp's).
+    It may take more ADMM iterations than the hard QP; polishing makes its answer exact."""
+    rho = cbf.slack_weight
+    P = sparse.csc_matrix(np.diag([*weights, rho, rho, rho, rho]))
+    idx = [0, 2, 3, 4, 5, 1, 2, 3, 4, 5] + [r for j in range(4) for r in (2 + j, 6 + j)]
+    A = sparse.csc_matrix((np.ones(len(idx)), np.array(idx), np.array([0, 5, 10, 12, 14, 16, 18])), shape=(10, 6))
+    ub = np.array(box)
+    lower, upper = np.concatenate([-ub, np.zeros(8)]), np.concatenate([ub, np.full(8, _INF)])
+    settings = {**_settings(cbf), "eps_abs": 1e-5, "eps_rel": 1e-5, "polishing": True, "max_iter": 20 * cbf.max_iter}
     return P, A, lower, upper, settings
 
 
@@ -336,26 +357,15 @@ class CBFFilter:
         self.gamma = tuple(cbf.gamma)
         self.d = controller.d_m
         self._w = (cbf.weight_v, cbf.weight_w)
-        self._ub = np.array([actuator.v_max_mps, actuator.w_max_rps])
         self._box = (actuator.v_max_mps, actuator.w_max_rps)
         self._q = np.zeros(2)
         self._soft_q = np.zeros(6)
         P, A, self._hard_l, upper, settings = hard_qp(self._w, self._box, cbf)
         self._hard = OSQPProblem(P, A, self._hard_l, upper, **settings)
-        self._hard_Ax = np.ones(10)
-        # Relaxed QP: x = [v, w, s1..s4]; cost 1/2 (u - u_nom)' P (u - u_nom) + slack_weight/2 |s|^2.
-        # Rows 0-1 box on u, rows 2-5 G u + s >= b, rows 6-9 s >= 0. It runs only when the hard QP
-        # is infeasible, so it may take more ADMM iterations; polishing makes its answer exact.
-        rho = cbf.slack_weight
-        Ps = sparse.csc_matrix(np.diag([*self._w, rho, rho, rho, rho]))
-        idx = [0, 2, 3, 4, 5, 1, 2, 3, 4, 5] + [r for j in range(4) for r in (2 + j, 6 + j)]
-        ptr = [0, 5, 10, 12, 14, 16, 18]
-        vals = np.ones(len(idx))
-        As = sparse.csc_matrix((vals, np.array(idx), np.array(ptr)), shape=(10, 6))
-        self._soft_l = np.concatenate([-self._ub, np.zeros(8)])
-        self._soft_Ax = vals.copy()
-        soft = {**settings, "eps_abs": 1e-5, "eps_rel": 1e-5, "polishing": True, "max_iter": 20 * cbf.max_iter}
-        self._soft = OSQPProblem(Ps, As, self._soft_l, np.concatenate([self._ub, np.full(8, _INF)]), **soft)
+        self._hard_Ax = A.data.copy()
+        Ps, As, self._soft_l, upper, soft = relaxed_qp(self._w, self._box, cbf)
+        self._soft = OSQPProblem(Ps, As, self._soft_l, upper, **soft)
+        self._soft_Ax = As.data.copy()
 
     def _hard_solve(
         self, G: list[float], b: list[float], nominal: tuple[float, float]
@@ -363,7 +373,7 @@ class CBFFilter:
         """(u, active barriers, status) of the hard QP: the point of the active set OSQP's duals name
         when OSQP says solved (accurate or not) and that point passes the KKT check, else exact_qp's
         answer (u None: infeasible)."""
-        Ax, lower = self._hard_Ax, self._hard_l  # A column-major: v column rows 0, 2-5, omega column rows 1, 2-5
+        Ax, lower = self._hard_Ax, self._hard_l  # hard_qp's layout
         Ax[1], Ax[2], Ax[3], Ax[4], Ax[6], Ax[7], Ax[8], Ax[9] = G[0], G[2], G[4], G[6], G[1], G[3], G[5], G[7]
         lower[2], lower[3], lower[4], lower[5] = b
         status_val = self._hard.solve(self._q, lower, Ax)
