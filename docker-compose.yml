@@ -91,13 +91,13 @@ services:
 
   robot1:
     <<: *fovguard
-    command: ["agent", "--id", "1", "--leader", "0", "--controller", "cbf", "--estimator", "learned",
+    command: ["agent", "--id", "1", "--controller", "cbf", "--estimator", "learned",
               "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
               "--rerun", "/runs/compose/robot_1.rrd"]
 
   robot2:
     <<: *fovguard
-    command: ["agent", "--id", "2", "--leader", "1", "--controller", "cbf", "--estimator", "learned",
+    command: ["agent", "--id", "2", "--controller", "cbf", "--estimator", "learned",
               "--model", "/models/oval.pt", "--set", "runtime.clock=${FOVGUARD_CLOCK:-realtime}",
               "--rerun", "/runs/compose/robot_2.rrd"]
 

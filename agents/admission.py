@@ -1,4 +1,5 @@
-"""Which incoming messages a robot admits: plausible stamps, and its leader's newest incarnation.
+"""Which incoming messages a robot admits and when it may step: plausible stamps, its leader's newest
+incarnation, and in lockstep the inputs a step must wait for.
 
 Transport-free (agents/node.py feeds them): every rejection is counted by reason, never raised.
 Stamps are the run clock (simulation time [s]); wall times are time.monotonic() [s].
@@ -6,6 +7,7 @@ Stamps are the run clock (simulation time [s]); wall times are time.monotonic() 
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 
 
@@ -77,3 +79,39 @@ class LeaderGate:
             self.seq = seq
         self.accepted_at = t
         return True
+
+
+class LockstepInputs:
+    """Lockstep: whether a follower may step on the frame of tick k yet.
+
+    A step on tick k's frame reads the robot's odometry of the last odometry tick <= k and its leader's
+    state of the last odometry tick < k (the leader answers tick k - 1's odometry with it). Both were sent
+    before the simulator published tick k, on other keys at other priorities than the frame, so they may
+    arrive after it: the step waits for them, so that what it sees never depends on thread timing. A wait
+    that gave up (`gave_up`) marks the leader late: its state is not waited for again until one arrives
+    (a dead leader costs one wait, not one per frame).
+    """
+
+    def __init__(self, dt_s: float, odom_every: int) -> None:
+        self.dt, self.every = dt_s, odom_every
+        self.odom_stamp = -math.inf  # newest odometry [s]
+        self.state_stamp = -math.inf  # newest leader state admitted [s]
+        self.leader_late = False
+
+    def odom(self, stamp: float) -> None:
+        self.odom_stamp = max(self.odom_stamp, stamp)
+
+    def state(self, stamp: float) -> None:
+        self.state_stamp = max(self.state_stamp, stamp)
+        self.leader_late = False
+
+    def gave_up(self) -> None:
+        self.leader_late = True
+
+    def ready(self, t: float) -> bool:
+        """Whether the inputs of a step on the frame stamped t [s] have arrived."""
+        dt, every = self.dt, self.every
+        k = round(t / dt)
+        if self.odom_stamp < (k // every) * every * dt - 0.5 * dt:
+            return False
+        return k < 1 or self.leader_late or self.state_stamp >= ((k - 1) // every) * every * dt - 0.5 * dt

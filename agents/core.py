@@ -1,9 +1,10 @@
 """The robot's transport-free core: one step turns a frame, the robot's own odometry and the
-latest leader state into a command with diagnostics. The processes (agents/node.py) and the
-kinematic chain (deploy/kinematic.py) both drive these classes, so there is one control path.
+latest leader state into a command with diagnostics. The robot nodes (agents/node, whatever
+driver carries their inputs) and the kinematic chain (deploy/experiments/kinematic.py) both drive
+these classes, so there is one control path.
 
-Frames and units: world-frame headings [rad], body-frame commands u = [v m/s, omega rad/s],
-times in the run's clock [s].
+Inputs are the run's own records (common.messages Odom and State: what every driver delivers),
+world-frame headings [rad], body-frame commands u = [v m/s, omega rad/s], times in the run's clock [s].
 """
 
 from __future__ import annotations
@@ -13,42 +14,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.control.cbf import FilterResult, Measurement, make_filter
-from agents.control.feedforward import LeaderInputFilter
-from agents.control.formation import FormationController
-from agents.control.margin import ConformalMargin
-from agents.perception.estimate import Estimator, PerceptionEstimate
-from common.config import FovguardConfig
-from common.geometry import Pose, alpha_from_bearing, wrap_angle
-from common.mission import OvalRoute, RouteFollower, StageSchedule
-from common.step import NAN3, NAN4, StepRecord
-
-
-@dataclass(frozen=True)
-class LeaderState:
-    """What a robot publishes for its follower: its command, IMU heading and when it was valid."""
-
-    v: float  # [m/s]
-    omega: float  # [rad/s]
-    theta: float  # world-frame heading [rad]
-    stamp: float  # run clock [s]
-    seq: int
-
-
-@dataclass(frozen=True)
-class Odometry:
-    """The robot's own odometry and IMU heading (world frame)."""
-
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
-    stamp: float
-
-    @property
-    def pose(self) -> Pose:
-        return Pose(self.x, self.y, self.theta)
+from fovguard.agents.control.cbf import FilterResult, Measurement, make_filter
+from fovguard.agents.control.feedforward import LeaderInputFilter
+from fovguard.agents.control.formation import FormationController
+from fovguard.agents.control.margin import ConformalMargin
+from fovguard.agents.perception.estimate import Estimator, PerceptionEstimate
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import alpha_from_bearing, wrap_angle
+from fovguard.common.messages import Odom, State
+from fovguard.common.mission import OvalRoute, RouteFollower, StageSchedule
+from fovguard.common.step import FILTER_STOPS, NAN3, NAN4, FilterStatus, Mode, StepRecord
 
 
 @dataclass
@@ -59,8 +34,13 @@ class StepOutput:
     u_nominal: np.ndarray  # formation controller's command (zeros when it could not run)
     result: FilterResult | None  # safety filter result; None when no command could be computed
     estimate: PerceptionEstimate | None
-    mode: str  # 'tracking', 'holding' (leader not in view), 'lost_stop', 'stale_stop', 'no_fix', 'no_leader'
+    mode: Mode  # common.step.Mode: why the robot commands what it does
     diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def filter_status(self) -> FilterStatus:
+        """What the filter did this step ("none" when it did not run)."""
+        return self.result.status if self.result is not None else "none"
 
     def record(self) -> StepRecord:
         """This step as the run's per-step record (what Diag carries and the logs stack)."""
@@ -71,7 +51,7 @@ class StepOutput:
             est=tuple(map(float, est)), in_view=bool(e is not None and e.in_view),
             u_nominal=tuple(float(x) for x in self.u_nominal), h=tuple(map(float, r.h)) if r else NAN4,
             active=tuple(r.active) if r else (False,) * 4, modified=bool(r.modified) if r else False,
-            slack=float(r.slack) if r else 0.0, solve_us=float(r.solve_us) if r else 0.0,
+            filter=self.filter_status, slack=float(r.slack) if r else 0.0, solve_us=float(r.solve_us) if r else 0.0,
         )
 
 
@@ -82,7 +62,6 @@ class FollowerCore:
     def __init__(self, cfg: FovguardConfig, controller: str, estimator: Estimator,
                  margin: ConformalMargin | None = None) -> None:
         self.cfg = cfg
-        self.controller_kind = controller
         self.estimator = estimator
         self.controller = FormationController(cfg.controller)
         self.filter = make_filter(controller, cfg.camera, cfg.cbf, cfg.actuator, cfg.controller, margin)
@@ -95,7 +74,7 @@ class FollowerCore:
         self._last_seen_t: float | None = None
         self._stop_from: tuple[float, np.ndarray] | None = None  # (t, command) when stopping began
 
-    def _stopping(self, t: float, mode: str, est: PerceptionEstimate | None, diag: dict) -> StepOutput:
+    def _stopping(self, t: float, mode: Mode, est: PerceptionEstimate | None, diag: dict) -> StepOutput:
         """Ramp the command that was running when stopping began linearly to zero."""
         if self._stop_from is None:
             self._stop_from = (t, self.last_u.copy())
@@ -106,7 +85,7 @@ class FollowerCore:
         return StepOutput(u=u, u_nominal=np.zeros(2), result=None, estimate=est, mode=mode, diagnostics=diag)
 
     def step(
-        self, t: float, rgb: np.ndarray | None, depth: np.ndarray | None, odom: Odometry, leader: LeaderState | None
+        self, t: float, rgb: np.ndarray | None, depth: np.ndarray | None, odom: Odom, leader: State | None
     ) -> StepOutput:
         est = self.estimator.estimate(rgb, depth)
         L_d, alpha_d = self.schedule.setpoint_at(t)
@@ -133,10 +112,8 @@ class FollowerCore:
         result = self.filter.certify(nominal, meas, u_l)
         diag["alpha_est"] = alpha
         self.last_u = result.u
-        return StepOutput(
-            u=result.u, u_nominal=nominal, result=result, estimate=est,
-            mode="tracking" if est.in_view else "holding", diagnostics=diag,
-        )
+        mode: Mode = "filter_stop" if result.status in FILTER_STOPS else "tracking" if est.in_view else "holding"
+        return StepOutput(u=result.u, u_nominal=nominal, result=result, estimate=est, mode=mode, diagnostics=diag)
 
 
 class LeaderCore:
@@ -145,5 +122,5 @@ class LeaderCore:
     def __init__(self, cfg: FovguardConfig, route: OvalRoute) -> None:
         self.follower = RouteFollower(route, cfg.scenario.leader_speed_mps)
 
-    def step(self, t: float, odom: Odometry) -> np.ndarray:
+    def step(self, t: float, odom: Odom) -> np.ndarray:
         return self.follower.command(odom.pose)

@@ -40,13 +40,12 @@ from typing import TYPE_CHECKING, Callable, Literal
 
 import zenoh
 
-from common.config import BusConfig, ConfigError
-from common.messages import DecodeError, Message
+from fovguard.common.config import BusConfig, ConfigError
+from fovguard.common.keys import Keys
+from fovguard.common.messages import DecodeError, Message
 
 if TYPE_CHECKING:
-    from common.security import SessionSecurity
-
-PREFIX = "fovguard"
+    from fovguard.common.security import SessionSecurity
 
 # Topic (the key's last segment) -> (priority, express). Every publisher drops under congestion.
 STREAM_QOS: dict[str, tuple[zenoh.Priority, bool]] = {
@@ -60,58 +59,6 @@ STREAM_QOS: dict[str, tuple[zenoh.Priority, bool]] = {
 }
 DEFAULT_QOS = (zenoh.Priority.DATA_LOW, False)  # stats and anything else
 MAX_MESSAGE_BYTES = 64 * 2**20  # Zenoh reassembles no larger message (its default: 1 GiB)
-
-
-class Keys:
-    """The one table of key expressions of a run: fovguard/<run>/..."""
-
-    def __init__(self, run: str) -> None:
-        self.run = run
-        self.root = f"{PREFIX}/{run}"
-
-    def robot(self, i: int, topic: str) -> str:
-        return f"{self.root}/robot/{i}/{topic}"
-
-    def camera(self, i: int) -> str:
-        """Camera frames of robot i (sim -> robot i)."""
-        return self.robot(i, "camera")
-
-    def odom(self, i: int) -> str:
-        """Odometry / IMU heading of robot i (sim -> robot i)."""
-        return self.robot(i, "odom")
-
-    def cmd_vel(self, i: int) -> str:
-        """Commands of robot i (robot i -> sim)."""
-        return self.robot(i, "cmd_vel")
-
-    def state(self, i: int) -> str:
-        """Robot i's state for its follower i+1 (the impaired leader-to-follower link)."""
-        return self.robot(i, "state")
-
-    def diag(self, i: int) -> str:
-        """Follower i's per-step diagnostics (for metrics and the recording)."""
-        return self.robot(i, "diag")
-
-    def truth(self) -> str:
-        """Ground truth of every simulator tick: logging, metrics and the explicit oracle only."""
-        return f"{self.root}/truth"
-
-    def clock(self) -> str:
-        return f"{self.root}/clock"
-
-    def stats(self, source: str) -> str:
-        """Counters of one process: source 'sim' or 'robot/<i>'."""
-        return f"{self.root}/stats/{source}"
-
-    def all_stats(self) -> str:
-        return f"{self.root}/stats/**"
-
-    def alive(self, name: str) -> str:
-        """Liveliness token of one process ('sim', 'robot/<i>')."""
-        return f"{self.root}/alive/{name}"
-
-    def all_alive(self) -> str:
-        return f"{self.root}/alive/**"
 
 
 def session_config(cfg: BusConfig, role: Literal["hub", "node"],
@@ -280,16 +227,6 @@ class Bus:
             if reply.ok is not None:
                 names.add(str(reply.ok.key_expr)[len(prefix):])
         return names
-
-    def wait_for(self, names: set[str], timeout_s: float, stop: threading.Event | None = None) -> set[str]:
-        """Wait until every name is alive; returns the ones still missing (empty = all there)."""
-        deadline = time.monotonic() + timeout_s
-        missing = set(names)
-        while missing and time.monotonic() < deadline and not (stop and stop.is_set()):
-            missing = names - self.alive()
-            if missing:
-                time.sleep(0.1)
-        return missing
 
     def rejected_total(self) -> int:
         """Payloads dropped for any reason: undecodable, invalid or oversize."""

@@ -30,8 +30,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from common.config import ConfigError, FovguardConfig, validation_line
-from common.files import read_json
+from fovguard.common.config import ConfigError, FovguardConfig, validation_line
+from fovguard.common.files import read_json
 
 # 3: one table per scene of the chain. A /2 file has only chain drives' quantiles (a robot ahead of the
 # leader), a /1 file only one-robot drives': neither says which scene it is for, so both are refused.

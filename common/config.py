@@ -11,15 +11,20 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from common.files import read_text
+from fovguard.common.files import read_text
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/"
                        r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})([?#].*)?$")
 MlpPrecision = Literal["fp32", "int8", "int4"]  # the bearing MLP's weights at inference (agents/perception/bearing.py)
+World = Literal["oval", "outdoor"]  # each a module sim/worlds/<name>.py
+WORLDS: tuple[str, ...] = get_args(World)
+Controller = Literal["cbf", "baseline"]  # with the CBF-QP safety filter, or the formation controller alone
+Estimator = Literal["learned", "oracle"]  # camera only (MLP + double box), or ground truth (experiments)
+MAX_ROBOTS = 64  # the largest chain: the robots a Truth message carries the poses of
 
 
 class ConfigError(ValueError):
@@ -27,7 +32,7 @@ class ConfigError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class CameraConfig(_Model):
@@ -333,9 +338,28 @@ class SecurityConfig(_Model):
         return self
 
 
+class RunConfig(_Model):
+    """The run itself: its world, its chain, what each follower runs and for how long. With it a run's
+    config.toml describes the run completely: `fovguard sim` and `fovguard agent --id I` need nothing else."""
+
+    env: World = Field("oval", description="the world: oval (daylight race track, the training world) or outdoor "
+                       "(a street at night, never trained on)")
+    robots: int = Field(3, ge=2, le=MAX_ROBOTS, description="chain length, leader included: robot i follows robot i-1")
+    controller: Controller = Field("cbf", description="cbf: the formation controller through the CBF-QP safety "
+                                   "filter; baseline: the formation controller alone")
+    estimator: Estimator = Field("learned", description="learned: the camera only (bearing MLP, double box); "
+                                 "oracle: ground truth with estimator.noise_*, for experiments")
+    model: str = Field("models/oval.pt", min_length=1, description="the bearing MLP of the learned estimator "
+                       "(`make models/oval.pt` makes the default)")
+    duration_s: float | None = Field(None, gt=0.0, le=86400.0, description="simulated seconds (default: the stage "
+                                     "schedule's length)")
+    camera_seed: int = Field(0, ge=0, le=2**32 - 1, description="seed of the simulator's camera noise")
+
+
 class FovguardConfig(_Model):
     """The whole configuration, one section a subsystem; a section a file leaves out keeps its defaults."""
 
+    run: RunConfig
     camera: CameraConfig
     controller: ControllerConfig
     cbf: CBFConfig
@@ -356,6 +380,11 @@ class FovguardConfig(_Model):
         if isinstance(data, dict):
             return {name: {} for name in cls.model_fields} | data
         return data
+
+    @property
+    def duration_s(self) -> float:
+        """The run's simulated length [s]: run.duration_s, or the stage schedule's."""
+        return self.run.duration_s if self.run.duration_s is not None else self.scenario.duration_s
 
     @model_validator(mode="after")
     def _consistent(self) -> "FovguardConfig":

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import CameraConfig, EstimatorConfig
+from fovguard.common.config import CameraConfig, EstimatorConfig
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
-from common.config import LinkConfig
+from fovguard.common.config import LinkConfig
 
 T = TypeVar("T")
 

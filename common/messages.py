@@ -18,114 +18,53 @@ for no return, the World's convention.
 
 from __future__ import annotations
 
-import math
 import struct
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, TypeVar
+from typing import Annotated, Any, Callable, ClassVar, TypeVar
 
 import msgpack
 import numpy as np
 
-from common.step import StepRecord
+from fovguard.common.checks import DecodeError, checks_of, count, counters, flags, nan_ok, num, one_of, poses, text, vec
+from fovguard.common.geometry import Pose
+from fovguard.common.step import StepRecord
 
-SCHEMA_VERSION = 2  # 2: State and Clock carry their sender's incarnation
+__all__ = ["ALL_MESSAGES", "Camera", "Clock", "CmdVel", "DecodeError", "Diag", "Message", "Odom", "State", "Stats",
+           "Truth", "new_incarnation", "wire"]
+
+SCHEMA_VERSION = 3  # 2: State and Clock carry their sender's incarnation; 3: the step's filter status
 MAX_PIXELS = 1920 * 1080
 _HEAD = struct.Struct("<I")  # byte length of the msgpack header that follows
-
-
-class DecodeError(ValueError):
-    """A payload that is not a valid message of the expected kind (one-line reason)."""
-
-
-def _num(x: Any, finite: bool = True) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise DecodeError(f"expected a number, got {type(x).__name__}")
-    x = float(x)
-    if finite and not math.isfinite(x):
-        raise DecodeError("non-finite number")
-    return x
-
-
-def _count(x: Any) -> int:
-    if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < 2**63:
-        raise DecodeError(f"expected a non-negative integer, got {x!r:.40}")
-    return x
-
-
-def _flag(x: Any) -> bool:
-    if not isinstance(x, bool):
-        raise DecodeError(f"expected a boolean, got {type(x).__name__}")
-    return x
-
-
-def _text(x: Any) -> str:
-    if not isinstance(x, str) or len(x) > 256:
-        raise DecodeError("expected a short string")
-    return x
-
-
-def _vec(n: int, item: Callable[[Any], Any]) -> Callable[[Any], tuple]:
-    def check(x: Any) -> tuple:
-        if not isinstance(x, (list, tuple)) or len(x) != n:
-            raise DecodeError(f"expected a list of {n}")
-        return tuple(item(v) for v in x)
-
-    return check
-
-
-def _nan_ok(x: Any) -> float:
-    return _num(x, finite=False)
-
-
-MAX_ROBOTS = 64  # robots a Truth message carries the poses of: the largest chain a run can have
-
-
-def _poses(x: Any) -> tuple:
-    if not isinstance(x, (list, tuple)) or not 1 <= len(x) <= MAX_ROBOTS:
-        raise DecodeError(f"expected 1..{MAX_ROBOTS} poses")
-    return tuple(_vec(3, _num)(p) for p in x)
-
-
-def _flags(x: Any) -> tuple:
-    if not isinstance(x, (list, tuple)) or len(x) > MAX_ROBOTS:
-        raise DecodeError(f"expected up to {MAX_ROBOTS} booleans")
-    return tuple(_flag(v) for v in x)
-
-
-def _counters(x: Any) -> dict:
-    if not isinstance(x, dict) or len(x) > 64:
-        raise DecodeError("expected a map of at most 64 counters")
-    return {_text(k): v if isinstance(v, int) and not isinstance(v, bool) else _num(v) for k, v in x.items()}
-
-
-def _one_of(*options: str) -> Callable[[Any], str]:
-    def check(x: Any) -> str:
-        if x not in options:
-            raise DecodeError(f"expected one of {options}, got {x!r:.40}")
-        return x
-
-    return check
 
 
 M = TypeVar("M", bound="Message")
 
 
+def wire(cls: type[M] | None = None, *, repr: bool = True):
+    """Make a message class: a frozen dataclass constructed by keyword, whose SCHEMA (field -> check) is read
+    from its fields' annotations (`robot: Annotated[int, count]`); BLOBS fields travel after the header."""
+
+    def make(c: type[M]) -> type[M]:
+        c = dataclass(frozen=True, kw_only=True, repr=repr)(c)
+        c.SCHEMA = checks_of(c, skip=c.BLOBS)
+        c._WIRE_KEYS = frozenset(c.SCHEMA) | {"_v", "_k"} | ({"_b"} if c.BLOBS else set())
+        return c
+
+    return make if cls is None else make(cls)
+
+
 class Message:
-    """Base of every wire message: KIND names it on the wire, SCHEMA validates each field."""
+    """Base of every wire message (made with @wire): KIND names it on the wire, SCHEMA validates each field."""
 
     KIND: ClassVar[str]
-    SCHEMA: ClassVar[dict[str, Callable[[Any], Any]]]  # the msgpack header's fields and their validators
+    SCHEMA: ClassVar[dict[str, Callable[[Any], Any]]]  # the msgpack header's fields and their checks, from @wire
     BLOBS: ClassVar[tuple[str, ...]] = ()  # large byte fields carried after the msgpack header
     MAX_BYTES: ClassVar[int] = 65536  # the largest valid payload: a longer one is refused before decoding
     _WIRE_KEYS: ClassVar[frozenset[str]] = frozenset()  # the header's keys: SCHEMA's, _v, _k (and _b)
 
     def validate(self) -> None:
         """Extra checks across fields (sizes); raise DecodeError."""
-
-    def __init_subclass__(cls, **kw: Any) -> None:
-        super().__init_subclass__(**kw)
-        cls._WIRE_KEYS = frozenset(cls.SCHEMA) | {"_v", "_k"} | ({"_b"} if cls.BLOBS else set())
 
     def encode(self) -> bytes:
         body: dict = {"_v": SCHEMA_VERSION, "_k": self.KIND}
@@ -158,10 +97,12 @@ class Message:
         if (type(body) is not dict or body.keys() != cls._WIRE_KEYS
                 or body["_v"] != SCHEMA_VERSION or body["_k"] != cls.KIND):
             raise DecodeError(cls._header_error(body))
-        try:
-            values = {name: check(body[name]) for name, check in cls.SCHEMA.items()}
-        except DecodeError as err:
-            raise DecodeError(f"{cls.KIND}: {err}") from None
+        values = {}
+        for name, check in cls.SCHEMA.items():
+            try:
+                values[name] = check(body[name])
+            except DecodeError as err:
+                raise DecodeError(f"{cls.KIND}.{name}: {err}") from None
         if cls.BLOBS:
             sizes = body["_b"]
             if not (type(sizes) is list and len(sizes) == len(cls.BLOBS)
@@ -210,20 +151,17 @@ def _camera_header_layout(kind: str) -> tuple[struct.Struct, tuple[bytes, ...]]:
     return struct.Struct(">" + "".join(f"{len(c)}s{v}" for c, v in zip(consts, "QQdQQQQ"))), tuple(consts)
 
 
-@dataclass(frozen=True, repr=False)
+@wire(repr=False)
 class Camera(Message):
     """One RGB-D frame of robot `robot`'s body-fixed camera, stamped with simulation time [s]."""
 
     KIND: ClassVar[str] = "camera"
     BLOBS: ClassVar[tuple[str, ...]] = ("rgb", "depth_mm")
-    SCHEMA: ClassVar[dict] = {
-        "robot": _count, "seq": _count, "stamp": _num, "width": _count, "height": _count,
-    }
-    robot: int
-    seq: int
-    stamp: float
-    width: int
-    height: int
+    robot: Annotated[int, count]
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]
+    width: Annotated[int, count]
+    height: Annotated[int, count]
     rgb: bytes | memoryview  # H*W*3 uint8, row-major, row 0 at the top
     depth_mm: bytes | memoryview  # H*W little-endian uint16 millimetres, 0 = no return
 
@@ -288,7 +226,8 @@ class Camera(Message):
         metres = np.nan_to_num(np.asarray(depth_m, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
         mm[...] = np.clip(np.rint(metres * 1000.0), 0, 65535)
         view = memoryview(wire)
-        msg = cls(robot, seq, float(stamp), w, h, view[off:off + 3 * n].toreadonly(), view[off + 3 * n:].toreadonly())
+        msg = cls(robot=robot, seq=seq, stamp=float(stamp), width=w, height=h, rgb=view[off:off + 3 * n].toreadonly(),
+                  depth_mm=view[off + 3 * n:].toreadonly())
         object.__setattr__(msg, "_wire", wire)
         return msg
 
@@ -326,35 +265,35 @@ def _camera_head(robot: int, seq: int, stamp: float, width: int, height: int) ->
     return _CAMERA_HEAD.pack(*(x for pair in zip(_CAMERA_CONSTS, values) for x in pair))
 
 
-@dataclass(frozen=True)
+@wire
 class Odom(Message):
-    """Robot's own odometry and IMU heading: world-frame pose, body-frame velocity."""
+    """Robot's own odometry and IMU heading: world-frame pose [m, m, rad], body-frame velocity [m/s, rad/s]."""
 
     KIND: ClassVar[str] = "odom"
-    SCHEMA: ClassVar[dict] = {
-        "robot": _count, "seq": _count, "stamp": _num, "x": _num, "y": _num, "theta": _num, "v": _num, "omega": _num,
-    }
-    robot: int
-    seq: int
-    stamp: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
+    robot: Annotated[int, count]
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]
+    x: Annotated[float, num]
+    y: Annotated[float, num]
+    theta: Annotated[float, num]
+    v: Annotated[float, num]
+    omega: Annotated[float, num]
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self.x, self.y, self.theta)
 
 
-@dataclass(frozen=True)
+@wire
 class CmdVel(Message):
     """Body-frame command [m/s, rad/s]; stamp = the stamp of the frame/odometry it answers."""
 
     KIND: ClassVar[str] = "cmd_vel"
-    SCHEMA: ClassVar[dict] = {"robot": _count, "seq": _count, "stamp": _num, "v": _num, "omega": _num}
-    robot: int
-    seq: int
-    stamp: float
-    v: float
-    omega: float
+    robot: Annotated[int, count]
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]
+    v: Annotated[float, num]
+    omega: Annotated[float, num]
 
 
 def new_incarnation() -> int:
@@ -363,26 +302,22 @@ def new_incarnation() -> int:
     return time.time_ns()
 
 
-@dataclass(frozen=True)
+@wire
 class State(Message):
-    """What a robot tells its follower: its command, IMU heading and when they were valid.
-
-    seq counts up within one incarnation `inc` of the sending process (new_incarnation)."""
+    """What a robot tells its follower: its command [m/s, rad/s], IMU heading (world frame) [rad] and when they
+    were valid (run clock) [s]. seq counts up within one incarnation `inc` of the sending process (new_incarnation)."""
 
     KIND: ClassVar[str] = "state"
-    SCHEMA: ClassVar[dict] = {
-        "robot": _count, "seq": _count, "stamp": _num, "v": _num, "omega": _num, "theta": _num, "inc": _count,
-    }
-    robot: int
-    seq: int
-    stamp: float
-    v: float
-    omega: float
-    theta: float
-    inc: int
+    robot: Annotated[int, count]
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]
+    v: Annotated[float, num]
+    omega: Annotated[float, num]
+    theta: Annotated[float, num]
+    inc: Annotated[int, count]
 
 
-@dataclass(frozen=True)
+@wire
 class Truth(Message):
     """Ground truth of one simulator tick, for logging, metrics and the explicit oracle only.
 
@@ -391,18 +326,17 @@ class Truth(Message):
     """
 
     KIND: ClassVar[str] = "truth"
-    SCHEMA: ClassVar[dict] = {"seq": _count, "stamp": _num, "poses": _poses, "visible": _flags}
-    seq: int
-    stamp: float
-    poses: tuple
-    visible: tuple
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]
+    poses: Annotated[tuple, poses]
+    visible: Annotated[tuple, flags]
 
     def validate(self) -> None:
         if len(self.visible) != len(self.poses):
             raise DecodeError("truth: visible and poses differ in length")
 
 
-@dataclass(frozen=True)
+@wire
 class Clock(Message):
     """The simulator's clock: waiting for robots, running, or done (robots then exit).
 
@@ -410,53 +344,37 @@ class Clock(Message):
     end is the stamp of the run's last tick [s]: a 'done' at it is the run's planned end."""
 
     KIND: ClassVar[str] = "clock"
-    SCHEMA: ClassVar[dict] = {
-        "seq": _count, "stamp": _num, "state": _one_of("waiting", "running", "done"),
-        "clock": _one_of("realtime", "lockstep"), "inc": _count, "end": _num,
-    }
-    seq: int
-    stamp: float
-    state: str
-    clock: str
-    inc: int
-    end: float
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]
+    state: Annotated[str, one_of("waiting", "running", "done")]
+    clock: Annotated[str, one_of("realtime", "lockstep")]
+    inc: Annotated[int, count]
+    end: Annotated[float, num]
 
 
-STEP_SCHEMA: dict[str, Callable[[Any], Any]] = {  # the validators of common.step.StepRecord's fields
-    "mode": _text, "stage": _count, "setpoint": _vec(2, _num), "est": _vec(3, _nan_ok), "in_view": _flag,
-    "u_nominal": _vec(2, _nan_ok), "h": _vec(4, _nan_ok), "active": _vec(4, _flag), "modified": _flag,
-    "slack": _nan_ok, "solve_us": _nan_ok,
-}
-
-
-@dataclass(frozen=True)
+@wire
 class Diag(Message, StepRecord):
     """A follower's step record (common.step.StepRecord: estimates, set points, filter) with its
     robot, sequence number and stamp, the command it applied and its timings, for metrics and logs."""
 
     KIND: ClassVar[str] = "diag"
-    SCHEMA: ClassVar[dict] = {
-        "robot": _count, "seq": _count, "stamp": _num, **STEP_SCHEMA,
-        "u": _vec(2, _num), "box": _vec(4, _nan_ok), "leader_age_s": _nan_ok, "compute_ms": _nan_ok,
-    }
-    robot: int
-    seq: int
-    stamp: float
-    u: tuple  # the applied command [v, omega]
-    box: tuple  # tracker box (x0, y0, x1, y1) [px], NaN when none
-    leader_age_s: float
-    compute_ms: float  # frame received -> command published
+    robot: Annotated[int, count]
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]
+    u: Annotated[tuple, vec(2, num)]  # the applied command [v, omega]
+    box: Annotated[tuple, vec(4, nan_ok)]  # tracker box (x0, y0, x1, y1) [px], NaN when none
+    leader_age_s: Annotated[float, nan_ok]
+    compute_ms: Annotated[float, nan_ok]  # frame received -> command published
 
 
-@dataclass(frozen=True)
+@wire
 class Stats(Message):
     """A process's counters (frames, skipped, rejected payloads, link counters), published ~2 Hz."""
 
     KIND: ClassVar[str] = "stats"
-    SCHEMA: ClassVar[dict] = {"source": _text, "stamp": _nan_ok, "counters": _counters}
-    source: str  # "sim", "robot/<i>"
-    stamp: float
-    counters: dict
+    source: Annotated[str, text]  # "sim", "robot/<i>"
+    stamp: Annotated[float, nan_ok]
+    counters: Annotated[dict, counters]
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (Camera, Odom, CmdVel, State, Truth, Clock, Diag, Stats)

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import FovguardConfig, ScenarioConfig, Stage
-from common.geometry import Pose, front_point, wrap_angle
+from fovguard.common.config import FovguardConfig, ScenarioConfig, Stage
+from fovguard.common.geometry import Pose, front_point, wrap_angle
 
 
 @dataclass(frozen=True)

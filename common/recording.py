@@ -9,6 +9,7 @@ the launcher merges the per-process .rrd parts into one run.rrd (`merge_parts`).
     robot/<i>/camera/image, robot/<i>/camera/box    follower camera frame, tracker box
     robot/<i>/{L,alpha,phi}/{est,setpoint,bound_lo,bound_hi}, robot/<i>/h/h1..h4,
     robot/<i>/filter/{active,slack}, robot/<i>/cmd/{v,omega}/{nominal,filtered}, robot/<i>/link/*
+    robot/<i>/status                                the follower's mode and filter status, when they change
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from common.geometry import Pose
+from fovguard.common.geometry import Pose
+from fovguard.common.step import FILTER_STOPS, FOLLOWING
 
 APP_ID = "fovguard"
 _COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
@@ -32,6 +34,7 @@ class Recorder:
 
     def __init__(self, run: str, sink: str | None) -> None:
         self.enabled = sink is not None
+        self._status: dict[int, tuple[str, str]] = {}  # the last status logged per follower
         if not self.enabled:
             return
         self.rec = rr.RecordingStream(APP_ID, recording_id=run, send_properties=False)
@@ -57,6 +60,16 @@ class Recorder:
     def text(self, path: str, text: str) -> None:
         if self.enabled:
             self.rec.log(path, rr.TextLog(text))
+
+    def status(self, i: int, mode: str, filter_status: str) -> None:
+        """Follower i's mode and filter status (common.step), logged when either changes: a warning when the
+        robot is not following (stopping, stopped) or the filter could not certify a command."""
+        if not self.enabled or self._status.get(i) == (mode, filter_status):
+            return
+        self._status[i] = (mode, filter_status)
+        following = mode in FOLLOWING and filter_status not in FILTER_STOPS
+        level = rr.TextLogLevel.INFO if following else rr.TextLogLevel.WARN
+        self.rec.log(f"robot/{i}/status", rr.TextLog(f"mode {mode}, filter {filter_status}", level=level))
 
     def camera(self, i: int, rgb: np.ndarray, box: tuple | None, label: str) -> None:
         """Follower i's frame and the tracker box (x0, y0, x1, y1) [px] labelled with the bearing."""

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from common.bus import Keys
-from common.config import ConfigError
+from fovguard.common.config import ConfigError
+from fovguard.common.keys import Keys
 
 CA_CERT = "ca.crt"
 ROUTER = "router"

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.files import read_json
+from fovguard.common.files import read_json
 
 FORMAT = 1
 SPLITS = ("train", "test")

@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from common.config import ActuatorConfig
-from common.geometry import Pose, wrap_angle
+from fovguard.common.config import ActuatorConfig
+from fovguard.common.geometry import Pose, wrap_angle
 
 
 def clip_command(u: np.ndarray, actuator: ActuatorConfig) -> np.ndarray:

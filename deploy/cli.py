@@ -11,17 +11,17 @@ import importlib
 import pkgutil
 import sys
 
-import deploy.commands
-from common.config import ConfigError
-from deploy.errors import UsageError
+import fovguard.deploy.commands
+from fovguard.common.config import ConfigError
+from fovguard.deploy.processes import RunFailed
 
-__all__ = ["UsageError", "build_parser", "main"]
+__all__ = ["build_parser", "main"]
 
 
 def _commands():
-    for info in sorted(pkgutil.iter_modules(deploy.commands.__path__), key=lambda m: m.name):
+    for info in sorted(pkgutil.iter_modules(fovguard.deploy.commands.__path__), key=lambda m: m.name):
         if not info.name.startswith("_"):
-            yield importlib.import_module(f"deploy.commands.{info.name}")
+            yield importlib.import_module(f"fovguard.deploy.commands.{info.name}")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -44,9 +44,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except (ConfigError, UsageError) as err:
+    except ConfigError as err:
         print(f"fovguard {args.command}: {err}", file=sys.stderr)
         return 2
+    except RunFailed as err:
+        print(f"fovguard {args.command}: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"fovguard {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from common.config import RuntimeConfig
+from fovguard.common.config import RuntimeConfig
 
 DEVICE = Path("/dev/cpu_dma_latency")
 NO_REQUEST = -1  # runtime.cpu_latency_us value that makes no request

@@ -20,9 +20,9 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from common.bus import Keys
-from common.security import CA_CERT, ROUTER, Identity, load_identity, roles, router_config
-from deploy.errors import UsageError
+from fovguard.common.config import ConfigError
+from fovguard.common.keys import Keys
+from fovguard.common.security import CA_CERT, ROUTER, Identity, load_identity, roles, router_config
 
 CA_KEY = "ca.key"
 ROUTER_CONFIG = "router.json5"
@@ -74,16 +74,16 @@ def _issue(cn: str, ca_key: ec.EllipticCurvePrivateKey, ca_name: x509.Name, days
 def make_keys(out: str | Path, robots: int, force: bool = False, days: int = 365) -> list[Path]:
     """A fresh CA and one key and certificate per role of an N-robot run in out; returns the files written."""
     if robots < 1:
-        raise UsageError(f"--robots must be at least 1, got {robots}")
+        raise ConfigError(f"--robots must be at least 1, got {robots}")
     if not 1 <= days <= 3650:
-        raise UsageError(f"--days must be in 1..3650, got {days}")
+        raise ConfigError(f"--days must be in 1..3650, got {days}")
     d = Path(out)
     if d.exists() and not d.is_dir():
-        raise UsageError(f"--out {d} exists and is not a directory")
+        raise ConfigError(f"--out {d} exists and is not a directory")
     names = [CA_CERT, CA_KEY, *(f"{r}.{ext}" for r in roles(robots) for ext in ("crt", "key"))]
     existing = [n for n in names if (d / n).exists()]
     if existing and not force:
-        raise UsageError(f"{d} already holds keys ({existing[0]}, ...); give --force to replace them")
+        raise ConfigError(f"{d} already holds keys ({existing[0]}, ...); give --force to replace them")
     try:
         d.mkdir(parents=True, exist_ok=True)
         os.chmod(d, 0o700)
@@ -106,7 +106,7 @@ def make_keys(out: str | Path, robots: int, force: bool = False, days: int = 365
             _write(d / f"{role}.key", key_pem, 0o600)
             _write(d / f"{role}.crt", cert_pem, 0o644)
     except OSError as err:
-        raise UsageError(f"--out {d}: cannot write the keys ({err.strerror or err})") from None
+        raise ConfigError(f"--out {d}: cannot write the keys ({err.strerror or err})") from None
     return [d / n for n in names]
 
 

@@ -9,11 +9,11 @@ import signal
 import sys
 import threading
 
-from common.bus import Bus, Keys
-from common.config import ConfigError, FovguardConfig
-from common.security import SessionSecurity, Topology, session_security
-from deploy.cpu_latency import realtime_cpu_latency
-from deploy.errors import UsageError
+from fovguard.common.bus import Bus
+from fovguard.common.config import ConfigError, FovguardConfig
+from fovguard.common.keys import Keys
+from fovguard.common.security import SessionSecurity, Topology, session_security
+from fovguard.deploy.cpu_latency import realtime_cpu_latency
 
 
 def bus_security(cfg: FovguardConfig, topology: Topology, prog: str) -> SessionSecurity | None:
@@ -43,19 +43,21 @@ def freeze_startup_objects() -> None:
     gc.freeze()
 
 
-def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun: str | None,
-            camera_seed: int) -> int:
-    """The simulator process: wait for the robots, run the mission, announce 'done'."""
-    topology = Topology("sim", robots, truth_for_robots=cfg.security.truth_to_robots)
+def run_sim(cfg: FovguardConfig, rerun: str | None) -> int:
+    """The simulator process of the run cfg describes: wait for the robots, run the mission, announce 'done'."""
+    run = cfg.run
+    topology = Topology("sim", run.robots, truth_for_robots=cfg.security.truth_to_robots)
     security = bus_security(cfg, topology, "fovguard sim")
-    from common.recording import Recorder
-    from sim.node import SimNode, percentiles
+    from fovguard.common.recording import Recorder
+    from fovguard.common.stats import percentiles
+    from fovguard.sim.node import SimNode
 
     stop = stop_on_signals()
     with (realtime_cpu_latency(cfg.runtime, "fovguard sim"),
           Bus(cfg.bus, "hub", "sim", timeout_s=cfg.runtime.start_timeout_s, security=security,
               lossless=cfg.runtime.clock == "lockstep") as bus):
-        node = SimNode(cfg, env, robots, bus, duration_s, Recorder(cfg.bus.run, rerun), seed=camera_seed)
+        node = SimNode(cfg, run.env, run.robots, bus, cfg.duration_s, Recorder(cfg.bus.run, rerun),
+                       seed=run.camera_seed)
         freeze_startup_objects()
         bus.announce()
         try:
@@ -72,33 +74,41 @@ def run_sim(cfg: FovguardConfig, env: str, robots: int, duration_s: float, rerun
     return 0
 
 
-def run_agent(cfg: FovguardConfig, robot: int, leader: int | None, controller: str, estimator: str,
-              model: str | None, rerun: str | None) -> int:
-    """One robot process until the simulator's clock says 'done' (or SIGINT/SIGTERM). A follower's conformal
-    margins are loaded and checked against its model before any session opens."""
-    from agents.control.margin import load_margin
+def run_agent(cfg: FovguardConfig, robot: int, rerun: str | None) -> int:
+    """Robot `robot` of the run cfg describes, on the run's bus, until the simulator's clock says 'done' (or
+    SIGINT/SIGTERM). A follower's model and conformal margins are loaded and checked before any session opens."""
+    from fovguard.agents.control.margin import load_margin
 
-    margin = load_margin(cfg, model if estimator == "learned" else None, leader) if leader is not None else None
-    oracle = estimator == "oracle" and leader is not None
+    follower = robot > 0
+    learned = cfg.run.estimator == "learned"
+    margin = load_margin(cfg, cfg.run.model if learned else None, robot - 1) if follower else None
+    oracle = follower and not learned
     if oracle and not (cfg.security.insecure or cfg.security.truth_to_robots):
         raise ConfigError("security: --estimator oracle reads ground truth: give every process "
                           "--set security.truth_to_robots=true")
-    topology = Topology("robot", robot=robot, leader=leader, truth_for_robots=oracle)
+    topology = Topology("robot", robot=robot, leader=robot - 1 if follower else None, truth_for_robots=oracle)
     security = bus_security(cfg, topology, f"fovguard agent {robot}")
-    from agents.node import AgentNode
-    from common.mission import OvalRoute
-    from common.recording import Recorder
+    from fovguard.agents.drivers.zenoh import ZenohIO
+    from fovguard.agents.node.follower import FollowerNode, make_estimator
+    from fovguard.agents.node.leader import LeaderNode
+    from fovguard.common.mission import OvalRoute
+    from fovguard.common.recording import Recorder
 
+    estimator = None
+    if follower:
+        try:
+            estimator = make_estimator(cfg, robot)
+        except (ValueError, OSError) as err:  # a model file that is missing, unreadable or not a model
+            raise ConfigError(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
     stop = stop_on_signals()
-    route = OvalRoute.from_config(cfg.scenario)
     with (realtime_cpu_latency(cfg.runtime, f"fovguard agent {robot}"),
           Bus(cfg.bus, "node", f"robot/{robot}", timeout_s=cfg.runtime.start_timeout_s, security=security,
               lossless=cfg.runtime.clock == "lockstep") as bus):
-        try:
-            node = AgentNode(cfg, robot, leader, bus, route, controller, estimator, model, Recorder(cfg.bus.run, rerun),
-                             margin)
-        except (ValueError, OSError) as err:  # a model file that is missing, unreadable or not a model
-            raise UsageError(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
+        io, recorder = ZenohIO(bus, robot), Recorder(cfg.bus.run, rerun)
+        if follower:
+            node = FollowerNode(cfg, robot, bus, io, estimator, margin, recorder)
+        else:
+            node = LeaderNode(cfg, bus, io, OvalRoute.from_config(cfg.scenario), recorder)
         freeze_startup_objects()
         bus.announce()
         try:

@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
+CLI = (sys.executable, "-m", "fovguard.deploy.cli")  # the `fovguard` command, as this interpreter runs it
+
 
 class RunFailed(RuntimeError):
     """A run that produced nothing to report (one-line reason naming the logs)."""
@@ -49,7 +51,7 @@ class Children:
         # The run's resolved config is a child's whole configuration: no FOVGUARD_* defaults from here.
         env = {k: v for k, v in os.environ.items() if not k.startswith("FOVGUARD_")}
         env["PYTHONUNBUFFERED"] = "1"
-        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", *argv], stdout=fh, stderr=subprocess.STDOUT,
+        proc = subprocess.Popen([*CLI, *argv], stdout=fh, stderr=subprocess.STDOUT,
                                 env=env, preexec_fn=_die_with_parent, start_new_session=True)
         fh.close()
         self.procs[name] = proc

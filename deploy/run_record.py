@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from common.bus import Bus
-from common.config import FovguardConfig
-from common.geometry import Pose
-from common.messages import Diag, Stats, Truth
-from common.mission import StageSchedule
-from common.step import StepLog, StepRecord
+from fovguard.common.bus import Bus
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import Pose
+from fovguard.common.messages import Diag, Stats, Truth
+from fovguard.common.mission import StageSchedule
+from fovguard.common.step import StepLog, StepRecord
 
 PAIR_KEYS = ("sent", "dropped", "delivered")
 
@@ -115,8 +115,8 @@ def run_gaps(counters: dict[str, dict], missing_diag: int) -> dict:
 def write_run(out: Path, a: dict[str, np.ndarray], metrics: dict, cfg: FovguardConfig, controller: str,
               title: str) -> None:
     """metrics.json, record.npz and pairs.png in out; the processes' Rerun parts (out/parts) merged into run.rrd."""
-    from common.recording import merge_parts
-    from sim.plots import plot_pairs  # matplotlib: only when writing a run
+    from fovguard.common.recording import merge_parts
+    from fovguard.sim.plots import plot_pairs  # matplotlib: only when writing a run
 
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     np.savez_compressed(out / "record.npz", **a)

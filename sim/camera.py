@@ -24,8 +24,8 @@ from functools import cached_property
 import numpy as np
 import pybullet as p
 
-from common.config import CameraConfig
-from common.geometry import Pose, front_point
+from fovguard.common.config import CameraConfig
+from fovguard.common.geometry import Pose, front_point
 
 SKY_TOP_RAD = math.radians(45.0)  # elevation of row 0 of a sky panorama (last row: the horizon)
 NEAR_M = 0.02  # near clip plane: well below D_min, so too-close leaders still render

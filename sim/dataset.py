@@ -40,15 +40,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from common.config import FovguardConfig
-from common.geometry import PairState, Pose, front_point, leader_pose_for, pair_state, wrap_angle
-from common.image import to_model_input
-from common.labels import BearingClasses
-from common.mission import CHAIN_AHEAD
-from common.shards import SPLITS, write_meta, write_shard
-from sim.camera import RawImage
-from sim.world import World, min_visible_px
-from sim.worlds.scene import WorldSpec, route_frame
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import PairState, Pose, front_point, leader_pose_for, pair_state, wrap_angle
+from fovguard.common.image import to_model_input
+from fovguard.common.labels import BearingClasses
+from fovguard.common.mission import CHAIN_AHEAD
+from fovguard.common.shards import SPLITS, write_meta, write_shard
+from fovguard.sim.camera import RawImage
+from fovguard.sim.world import World, min_visible_px
+from fovguard.sim.worlds.scene import WorldSpec, route_frame
 
 CHUNK = 250  # images per shard
 NEAR_SHARE = 0.65  # share of in-range distances in [D_min, NEAR_MAX_M]

@@ -2,7 +2,8 @@
 
 Input is a dict of per-step arrays in record.npz's layout (common.step.StepLog.arrays(): the
 kinematic chain's and the launcher's); used: t, truth, setpoint, stage, modified, slack and,
-when present, est, in_view and solve_us.
+when present, est, in_view, solve_us, mode and filter (each pair's steps counted by the robot's
+mode and by the filter's status: why a robot stopped).
 The FOV violation is judged on the camera's own safe set (D_min <= L <= D_max,
 |phi| <= psi_max), not the filter's shrunk one.
 """
@@ -13,8 +14,8 @@ import math
 
 import numpy as np
 
-from common.config import FovguardConfig
-from common.geometry import fov_barriers
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import fov_barriers
 
 SETTLE_WINDOW_S = 5.0  # "after settling" = the last SETTLE_WINDOW_S seconds of each stage
 
@@ -93,6 +94,10 @@ def compute_metrics(
             pair["distance_mae_m"] = _safe(np.mean(np.abs(est[ok, 0] - truth[ok, j, 0]))) if ok.any() else None
         if "in_view" in a:
             pair["not_in_view_steps"] = int((~np.asarray(a["in_view"], bool)[:, j]).sum())
+        for key, name in (("mode", "steps_by_mode"), ("filter", "steps_by_filter")):  # why the robot did what it did
+            if key in a:
+                values, counts = np.unique(np.asarray(a[key], str)[:, j], return_counts=True)
+                pair[name] = {str(v): int(c) for v, c in zip(values, counts)}
         if "solve_us" in a:
             us = np.asarray(a["solve_us"], float)[:, j]
             us = us[us > 0]

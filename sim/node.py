@@ -32,15 +32,16 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from common.bus import Bus
-from common.config import FovguardConfig
-from common.geometry import Pose
-from common.messages import Camera, Clock, CmdVel, Odom, Stats, Truth, new_incarnation
-from common.mission import ticks_between
-from common.recording import Recorder
-from common.unicycle import clip_command, integrate_unicycle
-from sim.truth import pair_states
-from sim.world import World
+from fovguard.common.bus import Bus
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import Pose
+from fovguard.common.messages import Camera, Clock, CmdVel, Odom, Stats, Truth, new_incarnation
+from fovguard.common.mission import ticks_between
+from fovguard.common.recording import Recorder
+from fovguard.common.stats import percentiles
+from fovguard.common.unicycle import clip_command, integrate_unicycle
+from fovguard.sim.truth import pair_states
+from fovguard.sim.world import World
 
 
 @dataclass
@@ -60,14 +61,6 @@ class SimResult:
 
 
 LEAVE_TIMEOUT_S = 5.0  # after 'done', the longest wait for the robots to leave before the session closes
-
-
-def percentiles(xs: list[float]) -> dict:
-    """{'p50', 'p99', 'n'} of a sample (None when empty)."""
-    if not xs:
-        return {"p50": None, "p99": None, "n": 0}
-    a = np.asarray(xs, float)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "n": int(a.size)}
 
 
 class SimNode:
@@ -144,7 +137,8 @@ class SimNode:
         """Announce 'waiting' until every robot process is alive; returns the missing ones."""
         deadline = time.monotonic() + self.cfg.runtime.start_timeout_s
         while not stop.is_set() and time.monotonic() < deadline:
-            self.bus.publish(self.keys.clock(), Clock(0, 0.0, "waiting", self.cfg.runtime.clock, self.inc, self.end_s))
+            self.bus.publish(self.keys.clock(), Clock(seq=0, stamp=0.0, state="waiting", clock=self.cfg.runtime.clock,
+                                                      inc=self.inc, end=self.end_s))
             with self._lock:
                 if len(self._alive & set(range(self.n))) == self.n:
                     return set()
@@ -166,19 +160,23 @@ class SimNode:
             for i, p in enumerate(poses):
                 if i == 0:
                     self._ask(0, t, frame=False)  # robot 0 drives on its odometry
-                self.bus.publish(self.keys.odom(i), Odom(i, k, t, p.x, p.y, p.theta, *map(float, u_applied[i])))
+                v, w = map(float, u_applied[i])
+                self.bus.publish(self.keys.odom(i), Odom(robot=i, seq=k, stamp=t, x=p.x, y=p.y, theta=p.theta, v=v,
+                                                         omega=w))
         frames = []
         if k % cam_every == 0:
             for i in self.cameras:
                 f = self.world.render(i)
                 frames.append((i, Camera.from_arrays(i, k, t, f.rgb, f.depth)))
         visible = [False] + [self.world.leader_box(i) is not None for i in range(1, self.n)]
-        self.bus.publish(self.keys.truth(), Truth(k, t, tuple(tuple(p) for p in poses), tuple(visible)))
+        self.bus.publish(self.keys.truth(), Truth(seq=k, stamp=t, poses=tuple(tuple(p) for p in poses),
+                                                  visible=tuple(visible)))
         for i, msg in frames:
             if i > 0:
                 self._ask(i, t, frame=True)
             self.bus.publish(self.keys.camera(i), msg)
-        self.bus.publish(self.keys.clock(), Clock(k, t, "running", self.cfg.runtime.clock, self.inc, self.end_s))
+        self.bus.publish(self.keys.clock(), Clock(seq=k, stamp=t, state="running", clock=self.cfg.runtime.clock,
+                                                  inc=self.inc, end=self.end_s))
 
     def _wait_commands(self, t: float) -> bool:
         """Lockstep: wait until every live robot answered stamp t; False on timeout."""
@@ -262,9 +260,9 @@ class SimNode:
         }
         counters = {key: (v if v == v else -1.0) for key, v in counters.items()}  # NaN -> -1 (no sample)
         for _ in range(3):  # best effort: the clock and counters are what shut the run down
-            self.bus.publish(self.keys.stats("sim"), Stats("sim", result.sim_time_s, counters))
-            self.bus.publish(self.keys.clock(), Clock(result.ticks, result.sim_time_s, "done", self.cfg.runtime.clock,
-                                                      self.inc, self.end_s))
+            self.bus.publish(self.keys.stats("sim"), Stats(source="sim", stamp=result.sim_time_s, counters=counters))
+            self.bus.publish(self.keys.clock(), Clock(seq=result.ticks, stamp=result.sim_time_s, state="done",
+                                                      clock=self.cfg.runtime.clock, inc=self.inc, end=self.end_s))
             time.sleep(0.05)
         # This session routes every other (hub mode): hold it until the robots' final counters are out.
         deadline = time.monotonic() + LEAVE_TIMEOUT_S

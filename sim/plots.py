@@ -14,8 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from common.config import FovguardConfig  # noqa: E402
-from common.mission import StageSchedule  # noqa: E402
+from fovguard.common.config import FovguardConfig  # noqa: E402
+from fovguard.common.mission import StageSchedule  # noqa: E402
 
 _STYLE = {"cbf": dict(color="tab:blue", ls="-", lw=1.6), "baseline": dict(color="tab:orange", ls="--", lw=1.6)}
 _LABEL = {"cbf": "CBF-QP (proposed)", "baseline": "baseline (no filter)"}

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from common.geometry import Pose
-from sim.plane_guard import box_faces
+from fovguard.common.geometry import Pose
+from fovguard.sim.plane_guard import box_faces
 
 LENGTH_M = 0.20
 WIDTH_M = 0.235

@@ -18,14 +18,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 from tqdm import tqdm
 
-from common.config import FovguardConfig
-from common.labels import BearingClasses
-from common.shards import SPLITS
-from sim.worlds import ENVS
+from fovguard.common.config import WORLDS, FovguardConfig
+from fovguard.common.labels import BearingClasses
+from fovguard.common.shards import SPLITS
 
 if TYPE_CHECKING:  # pybullet: imported once meta.json is checked (it prints a line on stderr)
-    from sim.camera import RawImage
-    from sim.world import World
+    from fovguard.sim.camera import RawImage
+    from fovguard.sim.world import World
 
 
 def centroid_class(raw: RawImage, leader_body: int, world: World, classes: BearingClasses) -> int:
@@ -45,8 +44,8 @@ def render_plan(meta: dict, source: str | Path = "dataset meta.json") -> tuple[s
         raise ValueError(f"{source} lacks its env, split, seed or n ({', '.join(missing)}): "
                          "not made by `fovguard dataset`")
     env, split, seed, total = (meta[key] for key in ("env", "split", "seed", "n"))
-    if env not in ENVS:
-        raise ValueError(f"{source}: env is {env!r:.40}, not a world (one of {', '.join(ENVS)})")
+    if env not in WORLDS:
+        raise ValueError(f"{source}: env is {env!r:.40}, not a world (one of {', '.join(WORLDS)})")
     if split not in SPLITS:
         raise ValueError(f"{source}: split is {split!r:.40}, expected one of {', '.join(SPLITS)}")
     for key, v in (("seed", seed), ("n", total)):
@@ -66,7 +65,7 @@ def silhouette_predictions(meta: dict, n: int, cfg: FovguardConfig, labels: np.n
     raises ValueError when meta.json cannot be re-rendered or the re-rendered labels differ
     (the dataset was made with another configuration or code)."""
     env, split, seed, total, share = render_plan(meta, source)
-    from sim import dataset  # pybullet: after the check of meta.json
+    from fovguard.sim import dataset  # pybullet: after the check of meta.json
 
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
     pred = np.empty(n, np.int64)

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.geometry import PairState, Pose, pair_state
-from common.labels import BearingClasses
-from sim.world import World
+from fovguard.common.geometry import PairState, Pose, pair_state
+from fovguard.common.labels import BearingClasses
+from fovguard.sim.world import World
 
 
 @dataclass(frozen=True)

@@ -17,15 +17,15 @@ from typing import Iterator
 import numpy as np
 import pybullet as p
 
-from common.config import FovguardConfig
-from common.geometry import Pose
-from common.mission import OvalRoute, start_poses
-from common.unicycle import clip_command, integrate_unicycle
-from sim import plane_guard
-from sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
-from sim.robot import build_robot, faces_at, hide, place
-from sim.worlds import build_world
-from sim.worlds.scene import Builder, WorldSpec
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import Pose
+from fovguard.common.mission import OvalRoute, start_poses
+from fovguard.common.unicycle import clip_command, integrate_unicycle
+from fovguard.sim import plane_guard
+from fovguard.sim.camera import Backdrop, Lighting, PinholeCamera, RawImage
+from fovguard.sim.robot import build_robot, faces_at, hide, place
+from fovguard.sim.worlds import build_world
+from fovguard.sim.worlds.scene import Builder, WorldSpec
 
 REFERENCE_PX = 320 * 240
 REFERENCE_MIN_PX = 20

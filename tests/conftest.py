@@ -8,11 +8,11 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from common.calibration import FORMAT, calibration_settings, default_edges
-from common.config import FovguardConfig
-from deploy.processes import free_port
+from fovguard.common.calibration import FORMAT, calibration_settings, default_edges
+from fovguard.common.config import FovguardConfig
+from fovguard.deploy.processes import CLI, free_port
 
-__all__ = ["SHORT", "calibration_doc", "free_port", "wait_until"]  # and the fixture `model`
+__all__ = ["CLI", "SHORT", "calibration_doc", "free_port", "wait_until"]  # and the fixture `model`
 
 # An 8 s mission (3 s behind, 5 s at 0.6 rad) at the 160x120 camera: the runtime tests' chains.
 SHORT = """
@@ -69,8 +69,8 @@ def model(tmp_path_factory):
     seed a 90-frame drive gives a score on nearly every frame). A test module may define its own."""
     import torch
 
-    from agents.perception.mlp import BearingMLP
-    from agents.perception.model_io import save_model, settings_from_config
+    from fovguard.agents.perception.mlp import BearingMLP
+    from fovguard.agents.perception.model_io import save_model, settings_from_config
 
     torch.manual_seed(2)
     path = tmp_path_factory.mktemp("model") / "m.pt"

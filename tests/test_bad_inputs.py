@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import torch
 
-from agents.perception.datasets import dataset_settings
-from agents.perception.mlp import BearingMLP
-from agents.perception.model_io import save_model
-from common import shards
-from common.config import load_config
-from common.labels import BearingClasses
-from common.messages import MAX_ROBOTS
+from conftest import CLI
+from fovguard.agents.perception.datasets import dataset_settings
+from fovguard.agents.perception.mlp import BearingMLP
+from fovguard.agents.perception.model_io import save_model
+from fovguard.common import shards
+from fovguard.common.config import MAX_ROBOTS, load_config
+from fovguard.common.labels import BearingClasses
 
 ROOT = Path(__file__).parents[1]
 CFG = load_config()
@@ -28,7 +28,7 @@ CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
 
 def fovguard(*args: str | Path) -> subprocess.CompletedProcess:
     """`python -m deploy.cli ARGS` run from the repository root."""
-    return subprocess.run([sys.executable, "-m", "deploy.cli", *map(str, args)], cwd=ROOT, capture_output=True,
+    return subprocess.run([*CLI, *map(str, args)], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
 
 
@@ -206,11 +206,10 @@ def test_robots_are_bounded_by_the_wire_messages(tmp_path):
     """A Truth message carries at most MAX_ROBOTS poses; the other flags here would fail next."""
     n = str(MAX_ROBOTS + 1)
     refused(["launch", "--robots", n, "--estimator", "learned", "--out", tmp_path / "o"], "--robots", MAX_ROBOTS)
-    refused(["sim", "--robots", n, "--duration", "-1"], "--robots", f"1..{MAX_ROBOTS}")
-    refused(["kinematic", "--robots", n, "--config", tmp_path / "none.toml", "--out", tmp_path / "o"],
-            "--robots", f"2..{MAX_ROBOTS}")
-    for command, bound in [("launch", 2), ("sim", 1), ("kinematic", 2)]:
-        assert f"({bound}..{MAX_ROBOTS})" in " ".join(fovguard(command, "--help").stdout.split()), command
+    refused(["sim", "--robots", n, "--duration", "-1"], "--robots (run.robots)", MAX_ROBOTS)
+    refused(["kinematic", "--robots", n, "--out", tmp_path / "o"], "--robots", MAX_ROBOTS)
+    for command in ("launch", "sim", "kinematic"):
+        assert f"(2..{MAX_ROBOTS}; run.robots)" in " ".join(fovguard(command, "--help").stdout.split()), command
     assert not (tmp_path / "o").exists()
 
 

@@ -9,21 +9,22 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.messages import (
+from fovguard.common.messages import (
     ALL_MESSAGES,
     SCHEMA_VERSION,
-    STEP_SCHEMA,
     Camera,
     Clock,
     CmdVel,
     DecodeError,
     Diag,
+    Message,
     Odom,
     State,
     Stats,
     Truth,
+    wire,
 )
-from common.step import STEP_FIELDS
+from fovguard.common.step import STEP_FIELDS
 
 NAN = math.nan
 
@@ -45,16 +46,16 @@ def _examples():
     depth[0, 0] = np.nan
     return [
         Camera.from_arrays(2, 7, 1.5, rgb, depth),
-        Odom(1, 3, 0.1, 1.0, -2.0, 0.5, 0.3, -0.1),
-        CmdVel(1, 4, 0.1, 0.3, 0.2),
-        State(0, 5, 0.2, 0.3, 0.1, -3.0, 7),
-        Truth(9, 0.3, ((0.0, 1.0, 0.2), (1.0, 2.0, 0.3)), (False, True)),
-        Clock(1, 0.033, "running", "lockstep", 9, 70.0),
+        Odom(robot=1, seq=3, stamp=0.1, x=1.0, y=-2.0, theta=0.5, v=0.3, omega=-0.1),
+        CmdVel(robot=1, seq=4, stamp=0.1, v=0.3, omega=0.2),
+        State(robot=0, seq=5, stamp=0.2, v=0.3, omega=0.1, theta=-3.0, inc=7),
+        Truth(seq=9, stamp=0.3, poses=((0.0, 1.0, 0.2), (1.0, 2.0, 0.3)), visible=(False, True)),
+        Clock(seq=1, stamp=0.033, state="running", clock="lockstep", inc=9, end=70.0),
         Diag(robot=2, seq=1, stamp=0.1, mode="tracking", stage=1, setpoint=(1.5, 1.0), est=(1.5, NAN, 0.1),
              in_view=True, u=(0.3, 0.1), u_nominal=(0.4, 0.2), h=(1.0, 6.0, 0.5, 0.4),
-             active=(False, False, True, False), modified=True, slack=0.0, solve_us=12.0,
+             active=(False, False, True, False), modified=True, filter="solved", slack=0.0, solve_us=12.0,
              box=(1.0, 2.0, 30.0, 40.0), leader_age_s=0.03, compute_ms=1.2),
-        Stats("robot/1", 2.0, {"frames": 10, "skipped": 0, "rate": 29.5}),
+        Stats(source="robot/1", stamp=2.0, counters={"frames": 10, "skipped": 0, "rate": 29.5}),
     ]
 
 
@@ -83,7 +84,7 @@ def test_every_strict_prefix_is_rejected(msg):
 
 
 def test_wrong_version_kind_extra_missing_and_bad_types_are_rejected():
-    good, _ = _split(State(0, 1, 0.2, 0.3, 0.1, 0.0, 1).encode())
+    good, _ = _split(State(robot=0, seq=1, stamp=0.2, v=0.3, omega=0.1, theta=0.0, inc=1).encode())
     for mutate in (
         lambda b: b.update(_v=SCHEMA_VERSION + 1),
         lambda b: b.update(_k="odom"),
@@ -100,10 +101,10 @@ def test_wrong_version_kind_extra_missing_and_bad_types_are_rejected():
         with pytest.raises(DecodeError):
             State.decode(_frame(body))
     with pytest.raises(DecodeError):  # the frame length must match exactly
-        State.decode(State(0, 1, 0.2, 0.3, 0.1, 0.0, 1).encode() + b"\x00")
+        State.decode(State(robot=0, seq=1, stamp=0.2, v=0.3, omega=0.1, theta=0.0, inc=1).encode() + b"\x00")
     # A valid message of another kind is not this kind.
     with pytest.raises(DecodeError):
-        Odom.decode(CmdVel(1, 1, 0.0, 0.0, 0.0).encode())
+        Odom.decode(CmdVel(robot=1, seq=1, stamp=0.0, v=0.0, omega=0.0).encode())
 
 
 def test_camera_with_bytes_not_matching_its_shape_is_rejected():
@@ -142,7 +143,7 @@ def test_random_maps_never_raise_anything_but_decode_error(body):
 
 
 def test_camera_wire_built_by_from_arrays_matches_the_generic_encoding():
-    from common.messages import Camera, Message
+    from fovguard.common.messages import Camera, Message
 
     rng = np.random.default_rng(3)
     rgb = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
@@ -171,7 +172,7 @@ def _camera_fields(msg: Camera) -> tuple:
 def _check_short_path_agrees(data: bytes) -> bool:
     """Camera.decode and its short path agree with the generic decode on this payload; True if the
     short path took it."""
-    from common.messages import Message
+    from fovguard.common.messages import Message
 
     try:
         generic = _camera_fields(Message.decode.__func__(Camera, data))
@@ -191,7 +192,7 @@ def _fixed(values: tuple, consts: tuple | None = None, blobs: bytes | None = Non
            head_len: int | None = None) -> bytes:
     """A payload with from_arrays' fixed-width header holding values (robot, seq, stamp, width,
     height, rgb bytes, depth bytes); blobs default to the byte counts in values."""
-    from common.messages import _CAMERA_CONSTS, _CAMERA_HEAD
+    from fovguard.common.messages import _CAMERA_CONSTS, _CAMERA_HEAD
 
     head = _CAMERA_HEAD.pack(*(x for pair in zip(consts or _CAMERA_CONSTS, values) for x in pair))
     if head_len is not None:  # the length prefix
@@ -214,7 +215,7 @@ def test_camera_frames_from_arrays_take_the_short_path():
 
 
 def test_camera_short_path_accepts_only_what_the_generic_decode_accepts():
-    from common.messages import _CAMERA_CONSTS
+    from fovguard.common.messages import _CAMERA_CONSTS
 
     blobs = _split(_examples()[0].encode())[1]
     assert _check_short_path_agrees(_fixed(_BASE, blobs=blobs))
@@ -259,5 +260,28 @@ def test_camera_frames_of_another_encoder_take_the_generic_path():
 
 
 def test_diag_is_the_step_record_with_its_robot_stamp_and_timings():
-    assert tuple(STEP_SCHEMA) == STEP_FIELDS
     assert set(Diag.SCHEMA) == {f.name for f in dataclasses.fields(Diag)} >= set(STEP_FIELDS)
+
+
+@pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.KIND)
+def test_each_schema_is_its_fields_and_construction_is_by_keyword(cls):
+    """One source: the fields' annotations name their checks; no message is built from positions."""
+    assert tuple(cls.SCHEMA) == tuple(f.name for f in dataclasses.fields(cls) if f.name not in cls.BLOBS)
+    with pytest.raises(TypeError):
+        cls(*range(len(dataclasses.fields(cls))))
+
+
+def test_a_wire_field_without_a_check_is_refused_when_the_class_is_made():
+    with pytest.raises(TypeError, match="Annotated"):
+        @wire
+        class Bad(Message):
+            KIND = "bad"
+            robot: int
+
+
+@pytest.mark.parametrize("field, value", [("mode", "dancing"), ("filter", "solved inaccurate"), ("mode", 3)])
+def test_a_step_outside_its_types_is_rejected(field, value):
+    body, _ = _split(_examples()[6].encode())
+    body[field] = value
+    with pytest.raises(DecodeError, match=f"diag.{field}: expected"):
+        Diag.decode(_frame(body))

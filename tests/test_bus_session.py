@@ -6,10 +6,11 @@ import time
 
 import pytest
 
-from common.bus import Bus, Keys, session_config
-from common.config import BusConfig, ConfigError
-from common.messages import CmdVel, Odom, State
 from conftest import free_port, wait_until
+from fovguard.common.bus import Bus, session_config
+from fovguard.common.config import BusConfig, ConfigError
+from fovguard.common.keys import Keys
+from fovguard.common.messages import CmdVel, Odom, State
 
 
 def test_key_table():
@@ -48,11 +49,12 @@ def test_typed_pub_sub_between_peers_through_the_hub_and_rejected_payloads_count
         for bus in (hub, a, b):
             bus.announce()
         assert wait_until(lambda: {"sim", "robot/0", "robot/1"} <= hub.alive())
-        msg = State(0, 1, 0.5, 0.3, 0.1, 1.2, 1)
+        msg = State(robot=0, seq=1, stamp=0.5, v=0.3, omega=0.1, theta=1.2, inc=1)
         assert wait_until(lambda: (a.publish(a.keys.state(0), msg), got)[1], timeout=5.0)  # peers reach each other
         a.put_raw(a.keys.state(0), b"\x00garbage")
         a.put_raw(a.keys.state(0), msg.encode()[:-4])
-        a.publish(a.keys.state(0), Odom(0, 1, 0.5, 0, 0, 0, 0, 0))  # valid message of the wrong kind
+        # valid message of the wrong kind
+        a.publish(a.keys.state(0), Odom(robot=0, seq=1, stamp=0.5, x=0, y=0, theta=0, v=0, omega=0))
         assert wait_until(lambda: b.rejected_total() == 3)
         with lock:
             assert all(m == msg for m in got)
@@ -68,7 +70,7 @@ def test_a_handler_exception_is_counted_not_raised():
         node.subscribe(node.keys.cmd_vel(1), CmdVel, boom)
         time.sleep(0.3)
         for k in range(3):
-            hub.publish(node.keys.cmd_vel(1), CmdVel(1, k, 0.0, 0.0, 0.0))
+            hub.publish(node.keys.cmd_vel(1), CmdVel(robot=1, seq=k, stamp=0.0, v=0.0, omega=0.0))
         assert wait_until(lambda: node.handler_errors == 3)
 
 

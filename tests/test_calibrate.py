@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from common.calibration import SCENES, CalibrationError, file_sha256, load_calibration
-from common.config import FovguardConfig
 from conftest import calibration_doc
-from deploy.calibrate import bin_names, conformal_quantile, drive_scores, fewest_scores, pool_bins
+from fovguard.common.calibration import SCENES, CalibrationError, file_sha256, load_calibration
+from fovguard.common.config import FovguardConfig
+from fovguard.deploy.experiments.calibrate import bin_names, conformal_quantile, drive_scores, fewest_scores, pool_bins
 from test_bad_inputs import fovguard, refused
 
 CFG = FovguardConfig()
@@ -64,10 +64,10 @@ def test_calibration_drives_have_the_robot_ahead_in_the_followers_view():
     beside or behind the leader for a good share of the frames, and it never hides the leader."""
     from dataclasses import replace
 
-    from agents.perception.estimate import PerceptionEstimate
-    from deploy.calibrate import drive_spec
-    from deploy.drive import drive
-    from sim.world import World
+    from fovguard.agents.perception.estimate import PerceptionEstimate
+    from fovguard.deploy.experiments.calibrate import drive_spec
+    from fovguard.deploy.experiments.drive import drive
+    from fovguard.sim.world import World
 
     seen = []
     spec = drive_spec(1000, 90, "chain")  # what render_scores drives for the chain scene
@@ -121,7 +121,7 @@ def test_report_refuses_a_calibration_for_another_model_before_any_run(tmp_path,
 
 def test_scores_do_not_depend_on_the_number_of_workers(model):
     """Drives spread over worker processes score exactly as in one process, in seed order."""
-    from deploy.calibrate import render_scores
+    from fovguard.deploy.experiments.calibrate import render_scores
 
     one = render_scores(model, ["oval"], (5, 6, 7), 30, CFG, progress=False, workers=1)
     two = render_scores(model, ["oval"], (5, 6, 7), 30, CFG, progress=False, workers=2)

@@ -10,12 +10,20 @@ from pathlib import Path
 
 import pytest
 
-from common.calibration import FORMAT, SCENES, Calibration, CalibrationError, SceneTable, file_sha256, load_calibration
-from common.config import ConfigError, FovguardConfig, load_config
 from conftest import calibration_doc
-from deploy.commands.launch import add_arguments
-from deploy.launch import plan_launch
-from deploy.run_config import write_run_config
+from fovguard.common.calibration import (
+    FORMAT,
+    SCENES,
+    Calibration,
+    CalibrationError,
+    SceneTable,
+    file_sha256,
+    load_calibration,
+)
+from fovguard.common.config import ConfigError, FovguardConfig, load_config
+from fovguard.deploy.arguments import write_run_config
+from fovguard.deploy.commands.launch import add_arguments
+from fovguard.deploy.launch import plan_launch
 from test_bad_inputs import fovguard, refused
 
 
@@ -111,7 +119,7 @@ def test_launch_and_agent_refuse_a_calibration_for_another_model_before_any_proc
     refused(["launch", "--robots", "2", "--model", model, "--calibration", other, "--insecure",
              "--out", tmp_path / "run"], "another model", model)
     assert not (tmp_path / "run").exists()
-    refused(["agent", "--id", "1", "--leader", "0", "--model", model, "--calibration", other, "--insecure",
+    refused(["agent", "--id", "1", "--model", model, "--calibration", other, "--insecure",
              "--connect", "tcp/127.0.0.1:9"], "another model")
 
 

@@ -9,7 +9,8 @@ import osqp
 import pytest
 from scipy.optimize import linprog
 
-from agents.control.cbf import (
+from conftest import calibration_doc
+from fovguard.agents.control.cbf import (
     _SOLVED,
     CBFFilter,
     Measurement,
@@ -22,12 +23,11 @@ from agents.control.cbf import (
     make_filter,
     qp_rows,
 )
-from agents.control.formation import FormationController, f_matrix, g_matrix
-from agents.control.margin import ConformalMargin
-from common.calibration import Calibration
-from common.config import FovguardConfig, load_config
-from common.geometry import PairState, Pose, follower_pose_for, pair_state
-from conftest import calibration_doc
+from fovguard.agents.control.formation import FormationController, f_matrix, g_matrix
+from fovguard.agents.control.margin import ConformalMargin
+from fovguard.common.calibration import Calibration
+from fovguard.common.config import FovguardConfig, load_config
+from fovguard.common.geometry import PairState, Pose, follower_pose_for, pair_state
 
 CFG = FovguardConfig()
 SAFE = SafeSet.from_config(CFG.camera, CFG.cbf)
@@ -126,7 +126,7 @@ def test_infeasible_instance_gives_finite_command_and_slack():
     assert _reference(np.zeros(2), G, b) is None
     r = filt.certify(np.array([0.2, 0.0]), m, u_l)
     assert np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= UB)
-    assert r.slack > 0 and r.status.startswith("relaxed")
+    assert r.slack > 0 and r.status == "relaxed"
     # The filter recovers on the next, feasible call.
     r2 = filt.certify(np.array([0.2, 0.0]), Measurement(1.5, 0.0, 0.0), np.array([0.3, 0.0]))
     assert r2.slack == 0.0 and r2.status == "solved"
@@ -391,14 +391,14 @@ def test_random_states_feasible_answers_are_exact_and_infeasible_ones_match_the_
             ref_u, ref_s = slack_ref(G, b, nominal)
         for name, filt in filters.items():
             r = filt.certify(nominal, m, u_l)
-            statuses[name][r.status.split(" (")[0]] += 1  # solved, solved inaccurate, exact, relaxed
+            statuses[name][r.status] += 1  # solved, exact, relaxed
             assert np.all(np.isfinite(r.u)) and np.all(np.abs(r.u) <= UB)
             if radius > 0:
                 assert r.slack == 0.0, (name, r.status)
                 err["violation"] = max(err["violation"], float(np.max(b - G @ r.u)))
                 err["from_optimum"] = max(err["from_optimum"], float(np.max(np.abs(r.u - ref))))
             else:
-                assert r.status.startswith("relaxed"), (name, r.status)
+                assert r.status == "relaxed", (name, r.status)
                 err["relaxed_from_reference"] = max(err["relaxed_from_reference"], float(np.max(np.abs(r.u - ref_u))))
                 assert r.slack == pytest.approx(float(np.max(ref_s)), abs=1e-5)
     print(f"\n2,000 states: {counts}; statuses {({k: dict(c) for k, c in statuses.items()})}; max errors {err}")

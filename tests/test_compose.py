@@ -5,13 +5,12 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import zenoh
 
-from conftest import free_port
+from conftest import CLI, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -97,7 +96,7 @@ def test_each_service_command_starts_and_connects_through_a_router(tmp_path):
     model = ROOT / "models" / "oval.pt"
     oracle = [] if model.exists() else ["--set", "security.truth_to_robots=true"]  # see the substitution below
     keys = tmp_path / "keys"  # what the keys service makes, for this run's name
-    res = subprocess.run([sys.executable, "-m", "deploy.cli", "keys", "--robots", "3", "--run", run, "--out", str(keys),
+    res = subprocess.run([*CLI, "keys", "--robots", "3", "--run", run, "--out", str(keys),
                           *(["--truth-to-robots"] if oracle else [])], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     conf = json.loads((keys / "router.json5").read_text())
@@ -123,7 +122,7 @@ def test_each_service_command_starts_and_connects_through_a_router(tmp_path):
             env = dict(os.environ, **{k: str(v) for k, v in svc["environment"].items()})
             env["FOVGUARD_CONNECT"] = f"tls/127.0.0.1:{port}"  # the router's host name, resolved locally
             env["FOVGUARD_RUN"], env["FOVGUARD_KEYS"] = run, str(keys)
-            procs[name] = subprocess.Popen([sys.executable, "-m", "deploy.cli", *argv], env=env, cwd=ROOT,
+            procs[name] = subprocess.Popen([*CLI, *argv], env=env, cwd=ROOT,
                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         outs = {n: p.communicate(timeout=240) for n, p in procs.items()}
     finally:

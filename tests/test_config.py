@@ -1,11 +1,11 @@
 """Configuration: paper defaults, and bad values rejected with the field named."""
 
 import subprocess
-import sys
 
 import pytest
 
-from common.config import ConfigError, FovguardConfig, load_config
+from conftest import CLI
+from fovguard.common.config import ConfigError, FovguardConfig, load_config
 
 
 def test_paper_values_are_the_defaults():
@@ -40,7 +40,7 @@ def test_cli_bad_config_exits_2_with_the_field_named(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[link]\ndrop_prob = 1.5\n")
     r = subprocess.run(
-        [sys.executable, "-m", "deploy.cli", "kinematic", "--config", str(bad), "--out", str(tmp_path / "o")],
+        [*CLI, "kinematic", "--config", str(bad), "--out", str(tmp_path / "o")],
         capture_output=True, text=True, timeout=60,
     )
     assert r.returncode == 2
@@ -50,7 +50,7 @@ def test_cli_bad_config_exits_2_with_the_field_named(tmp_path):
 
 def test_cli_bad_argument_exits_2(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "deploy.cli", "kinematic", "--robots", "1", "--out", str(tmp_path)],
+        [*CLI, "kinematic", "--robots", "1", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=60,
     )
     assert r.returncode == 2 and "--robots" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -7,9 +7,9 @@ from collections import namedtuple
 import numpy as np
 import pytest
 
-from agents.control.margin import ConformalMargin
-from common.calibration import Calibration
 from conftest import calibration_doc
+from fovguard.agents.control.margin import ConformalMargin
+from fovguard.common.calibration import Calibration
 
 CAL = Calibration.model_validate(calibration_doc(seed=3))
 MARGIN = ConformalMargin(CAL, "chain")
@@ -88,8 +88,8 @@ def test_non_finite_states_give_finite_margins():
 def test_a_follower_takes_the_table_of_its_scene_in_the_chain(tmp_path):
     """The follower of robot 0 (nothing ahead of its leader) reads the head table, any other follower the chain
     table: at each bin's centre the margin is that table's quantile."""
-    from agents.control.margin import load_margin
-    from common.config import load_config
+    from fovguard.agents.control.margin import load_margin
+    from fovguard.common.config import load_config
 
     path = tmp_path / "c.json"
     path.write_text(CAL.model_dump_json())

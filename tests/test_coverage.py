@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from common.calibration import SCENES, Calibration, file_sha256
-from common.config import FovguardConfig
 from conftest import calibration_doc
-from deploy.coverage import bin_coverage, judge
+from fovguard.common.calibration import SCENES, Calibration, file_sha256
+from fovguard.common.config import FovguardConfig
+from fovguard.deploy.experiments.coverage import bin_coverage, judge
 from test_bad_inputs import fovguard, refused
 
 CFG = FovguardConfig()

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from common.config import RuntimeConfig
-from deploy.cpu_latency import DEVICE, NO_REQUEST, cpu_latency_request, realtime_cpu_latency
+from fovguard.common.config import RuntimeConfig
+from fovguard.deploy.cpu_latency import DEVICE, NO_REQUEST, cpu_latency_request, realtime_cpu_latency
 
 
 def test_the_request_writes_the_latency_as_a_native_int32_and_closes_the_file(tmp_path):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.control.feedforward import LeaderInputFilter
+from fovguard.agents.control.feedforward import LeaderInputFilter
 
 
 def test_step_response_is_first_order_with_the_time_constant():

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 
-from agents.control.formation import FormationController
-from common.config import ControllerConfig
-from common.geometry import PairState, Pose, follower_pose_for, pair_state, wrap_angle
-from common.unicycle import integrate_unicycle
+from fovguard.agents.control.formation import FormationController
+from fovguard.common.config import ControllerConfig
+from fovguard.common.geometry import PairState, Pose, follower_pose_for, pair_state, wrap_angle
+from fovguard.common.unicycle import integrate_unicycle
 
 
 def test_errors_decay_at_the_controller_gains():

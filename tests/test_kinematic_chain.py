@@ -3,16 +3,16 @@
 import json
 import math
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from common.config import FovguardConfig, load_config
-from common.geometry import pair_state, wrap_angle
-from common.mission import OvalRoute, initial_chain
-from deploy.kinematic import run_chain
-from sim.metrics import compute_metrics
+from conftest import CLI
+from fovguard.common.config import FovguardConfig, load_config
+from fovguard.common.geometry import pair_state, wrap_angle
+from fovguard.common.mission import OvalRoute, initial_chain
+from fovguard.deploy.experiments.kinematic import run_chain
+from fovguard.sim.metrics import compute_metrics
 
 CFG = FovguardConfig()
 
@@ -92,7 +92,7 @@ def test_leader_input_filter_keeps_bearing_noise_from_growing_down_the_chain():
 def test_cli_compare_writes_metrics_and_plot(tmp_path):
     out = tmp_path / "run"
     r = subprocess.run(
-        [sys.executable, "-m", "deploy.cli", "kinematic", "--robots", "3", "--compare", "--out", str(out)],
+        [*CLI, "kinematic", "--robots", "3", "--compare", "--out", str(out)],
         capture_output=True, text=True, timeout=120,
     )
     assert r.returncode == 0, r.stderr
@@ -127,7 +127,7 @@ def test_chain_starts_on_the_route_at_the_spacing(n):
 
 
 def test_plots_show_only_the_stages_a_run_reached():
-    from common.mission import StageSchedule
+    from fovguard.common.mission import StageSchedule
 
     schedule = StageSchedule.from_config(FovguardConfig().scenario)  # stages of 20, 20 and 30 s
     assert schedule.spans_until(70.0) == [(0.0, 20.0), (20.0, 40.0), (40.0, 70.0)]

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from common.config import LinkConfig
-from common.link import LinkImpairment
+from fovguard.common.config import LinkConfig
+from fovguard.common.link import LinkImpairment
 
 
 def _run(link, n=4000, dt=1.0 / 30.0):

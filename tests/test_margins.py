@@ -9,12 +9,12 @@ import math
 import numpy as np
 import pytest
 
-import deploy.calibrate
-from common.calibration import SCENES, file_sha256, load_calibration
-from common.config import FovguardConfig
-from common.mission import OvalRoute, initial_chain
+import fovguard.deploy.experiments.calibrate
 from conftest import calibration_doc
-from deploy.margins import (
+from fovguard.common.calibration import SCENES, file_sha256, load_calibration
+from fovguard.common.config import FovguardConfig
+from fovguard.common.mission import OvalRoute, initial_chain
+from fovguard.deploy.experiments.margins import (
     CANDIDATES,
     DEFAULT,
     MARGINS,
@@ -101,7 +101,7 @@ def test_calibrations_are_made_once_per_world_and_camera_and_reused(tmp_path, mo
                                   "err_mlp": rng.exponential(0.03, n), "hidden": np.array([0])}}
                 for scene in SCENES}
 
-    monkeypatch.setattr(deploy.calibrate, "render_scores", fake_scores)
+    monkeypatch.setattr(fovguard.deploy.experiments.calibrate, "render_scores", fake_scores)
     exp = Experiment(tmp_path, model, QUICK, reuse=False, config=None)
     oval = exp.calibrations(DEFAULT)
     far = next(s for s in CANDIDATES if s.name == "far")  # same world and camera: the same files

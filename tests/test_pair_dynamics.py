@@ -6,9 +6,9 @@ import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from agents.control.formation import g_inverse, g_matrix, pair_rates
-from common.geometry import PairState, Pose, follower_pose_for, leader_pose_for, pair_state, wrap_angle
-from common.unicycle import integrate_unicycle
+from fovguard.agents.control.formation import g_inverse, g_matrix, pair_rates
+from fovguard.common.geometry import PairState, Pose, follower_pose_for, leader_pose_for, pair_state, wrap_angle
+from fovguard.common.unicycle import integrate_unicycle
 
 D = 0.1
 angles = st.floats(-math.pi, math.pi)

@@ -4,10 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from agents.perception import augment
-from agents.perception.augment import Augmenter
-from common.config import load_config
-from common.labels import BearingClasses
+from fovguard.agents.perception import augment
+from fovguard.agents.perception.augment import Augmenter
+from fovguard.common.config import load_config
+from fovguard.common.labels import BearingClasses
 
 CLASSES = BearingClasses.from_config(load_config().camera, load_config().estimator)
 

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agents.perception.distance import (
+from fovguard.agents.perception.distance import (
     DistanceEstimator,
     Intrinsics,
     ScaledTracker,
@@ -24,12 +24,12 @@ from agents.perception.distance import (
     sigma_clipped_mean,
     too_near_bound,
 )
-from agents.perception.temporal import TemporalFilter
-from common.config import load_config
-from common.geometry import PairState, Pose, follower_pose_for, pair_state
-from common.labels import BearingClasses
-from deploy.drive import DriveSpec, drive, drive_scores
-from sim.world import World
+from fovguard.agents.perception.temporal import TemporalFilter
+from fovguard.common.config import load_config
+from fovguard.common.geometry import PairState, Pose, follower_pose_for, pair_state
+from fovguard.common.labels import BearingClasses
+from fovguard.deploy.experiments.drive import DriveSpec, drive, drive_scores
+from fovguard.sim.world import World
 
 CFG = load_config()
 CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from agents.perception.estimate import PerceptionEstimate
-from agents.perception.estimator import LearnedEstimator
-from agents.perception.mlp import BearingMLP
-from agents.perception.model_io import ModelError, save_model, settings_from_config
-from agents.perception.train import TrainOptions, train
-from common.config import load_config
-from common.geometry import PairState, follower_pose_for
-from deploy.drive import DriveSpec, drive, drive_scores, drive_states
-from sim.world import World
+from fovguard.agents.perception.estimate import PerceptionEstimate
+from fovguard.agents.perception.estimator import LearnedEstimator
+from fovguard.agents.perception.mlp import BearingMLP
+from fovguard.agents.perception.model_io import ModelError, save_model, settings_from_config
+from fovguard.agents.perception.train import TrainOptions, train
+from fovguard.common.config import load_config
+from fovguard.common.geometry import PairState, follower_pose_for
+from fovguard.deploy.experiments.drive import DriveSpec, drive, drive_scores, drive_states
+from fovguard.sim.world import World
 
 CFG = load_config()
 
@@ -140,7 +140,7 @@ def test_concurrent_tracker_gives_the_sequential_results(straight_ahead_model, d
 @pytest.mark.slow
 def test_whole_estimator_on_rendered_drive(tmp_path):
     """Small real dataset (3000 oval images), short training, then a rendered drive."""
-    from sim.dataset import generate
+    from fovguard.sim.dataset import generate
 
     generate("oval", 3000, "train", 11, tmp_path / "d", CFG, progress=False)
     train(tmp_path / "d", tmp_path / "m.pt", TrainOptions(epochs=6, seed=0, progress=False))

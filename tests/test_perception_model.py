@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from agents.perception.bearing import INT4_GROUP, BearingEstimator, Int4Linear
-from agents.perception.mlp import BearingMLP
-from agents.perception.model_io import ModelError, load_model, save_model, settings_from_config
-from agents.perception.train import TrainOptions, train
-from common import shards
-from common.config import load_config
-from common.labels import BearingClasses
-from deploy.cli import main
-from deploy.evaluate import evaluate, scores
+from fovguard.agents.perception.bearing import INT4_GROUP, BearingEstimator, Int4Linear
+from fovguard.agents.perception.mlp import BearingMLP
+from fovguard.agents.perception.model_io import ModelError, load_model, save_model, settings_from_config
+from fovguard.agents.perception.train import TrainOptions, train
+from fovguard.common import shards
+from fovguard.common.config import load_config
+from fovguard.common.labels import BearingClasses
+from fovguard.deploy.cli import main
+from fovguard.deploy.experiments.evaluate import evaluate, scores
 
 CFG = load_config()
 CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
@@ -143,7 +143,7 @@ def test_inputs_are_centred_on_the_training_mean_and_old_files_load_uncentred(tr
     root, _ = trained
     model, _ = load_model(root / "m.pt", settings_from_config(CFG))
     data = shards.load(root / "train", max_label=CLASSES.not_in_view)
-    from agents.perception.datasets import split_indices
+    from fovguard.agents.perception.datasets import split_indices
 
     train_idx, _ = split_indices(len(data), TrainOptions().val_frac, 0)
     mean = 4.0 * data.images[train_idx].mean(0, dtype=np.float64) / 255.0 - 2.0  # (S, S, 3)
@@ -251,7 +251,7 @@ def test_soft_targets_split_boundary_cases_and_keep_not_in_view_hard():
 
 _MAPPED = """
 import ctypes, ctypes.util, json, torch
-from agents.perception.train import reuse_freed_memory
+from fovguard.agents.perception.train import reuse_freed_memory
 
 class MallInfo2(ctypes.Structure):
     _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd",

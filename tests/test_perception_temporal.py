@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.perception.temporal import TemporalFilter
+from fovguard.agents.perception.temporal import TemporalFilter
 
 
 def test_step_response_matches_formula():

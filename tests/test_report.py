@@ -8,10 +8,11 @@ leader in view with it. About 5 minutes on 2 cores, so marked slow (`make test-a
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from conftest import CLI
 
 pytestmark = pytest.mark.slow
 
@@ -22,7 +23,7 @@ FIGURES = ("fig_oval2.png", "fig_outdoor2.png", "fig_oval3_pair2.png", "fig_filt
 
 
 def _cli(*args: str, timeout: float) -> subprocess.CompletedProcess:
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", *args], capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout)
     assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-2000:])
     return r
 

@@ -3,15 +3,14 @@ restarted leader's new incarnation, a 'done' only from the simulator's last tick
 whose robot cannot start fails fast with the robot's reason."""
 
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from agents.admission import LeaderGate, SimClock
-from common.messages import Camera, Clock, CmdVel, State
-from conftest import SHORT, wait_until
+from conftest import CLI, SHORT, wait_until
+from fovguard.agents.admission import LeaderGate, LockstepInputs, SimClock
+from fovguard.common.messages import Camera, Clock, CmdVel, State
 from test_runtime_faults import injected_chain
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +40,43 @@ def test_leader_gate_takes_a_restarted_leader_at_once_and_drops_the_old_ones_lef
     assert g.rejected == {"not_newer_state": 1, "old_incarnation": 1}
 
 
+def test_lockstep_inputs_wait_for_the_ticks_odometry_and_the_leaders_state_of_the_tick_before():
+    dt = 1 / 30
+    g = LockstepInputs(dt, odom_every=1)
+    assert not g.ready(0.0)  # no odometry yet
+    g.odom(0.0)
+    assert g.ready(0.0)  # tick 0: no leader state is due yet
+    g.odom(dt)
+    assert not g.ready(dt)  # tick 1 reads the leader's state of tick 0
+    g.state(0.0)
+    assert g.ready(dt) and not g.ready(2 * dt)  # tick 2: its own odometry is missing
+    g.odom(2 * dt)
+    assert not g.ready(2 * dt)  # ... and the leader's state of tick 1
+    g.gave_up()  # the wait timed out: a late (or dead) leader is not waited for again
+    assert g.ready(2 * dt)
+    g.state(dt)  # its next state: waited for again from now on
+    g.odom(3 * dt)
+    assert not g.ready(3 * dt)
+    g.state(2 * dt)
+    assert g.ready(3 * dt)
+
+
+def test_lockstep_inputs_at_a_slower_odometry_rate_read_the_last_odometry_tick():
+    dt = 1 / 30
+    g = LockstepInputs(dt, odom_every=3)  # odometry on ticks 0, 3, 6, ...
+    g.odom(3 * dt)
+    g.state(0.0)
+    assert g.ready(3 * dt)  # tick 3: its odometry, the leader's answer to tick 0's
+    assert not g.ready(4 * dt)  # ticks 4, 5: the leader's answer to tick 3's odometry (the last odometry tick < 4)
+    g.state(3 * dt)
+    assert g.ready(4 * dt) and g.ready(5 * dt)
+    assert not g.ready(6 * dt)  # tick 6 needs tick 6's odometry
+    g.odom(6 * dt)
+    assert g.ready(6 * dt) and not g.ready(7 * dt)  # tick 7 reads the leader's answer to tick 6's odometry
+    g.state(6 * dt)
+    assert g.ready(7 * dt)
+
+
 def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_path):
     with injected_chain(tmp_path, "forger", 8.0) as (bus, m):
         clocks: list[Clock] = []
@@ -50,12 +86,16 @@ def test_forged_future_unasked_and_done_messages_are_dropped_and_counted(tmp_pat
         frame = Camera.from_arrays(1, 10**6, 1.0e6, np.zeros((120, 160, 3), np.uint8), np.ones((120, 160), np.float32))
         for j in range(10):
             last = clocks[-1]
-            bus.publish(k.cmd_vel(1), CmdVel(1, 10**6, 1.0e6, 0.0, 7.0))  # from the future: would spin robot 1
-            bus.publish(k.cmd_vel(1), CmdVel(1, 10**6, last.stamp - 0.0123, 0.0, 7.0))  # answers no frame
+            # from the future: would spin robot 1
+            bus.publish(k.cmd_vel(1), CmdVel(robot=1, seq=10**6, stamp=1.0e6, v=0.0, omega=7.0))
+            # answers no frame
+            bus.publish(k.cmd_vel(1), CmdVel(robot=1, seq=10**6, stamp=last.stamp - 0.0123, v=0.0, omega=7.0))
             bus.publish(k.camera(1), frame)
-            bus.publish(k.state(0), State(0, 10**6 + j, 1.0e6, 1.0, 7.0, 0.0, last.inc + 1))
+            bus.publish(k.state(0), State(robot=0, seq=10**6 + j, stamp=1.0e6, v=1.0, omega=7.0, theta=0.0,
+                                          inc=last.inc + 1))
             # names the last tick
-            bus.publish(k.clock(), Clock(last.seq, last.stamp, "done", "lockstep", last.inc, last.stamp))
+            bus.publish(k.clock(), Clock(seq=last.seq, stamp=last.stamp, state="done", clock="lockstep", inc=last.inc,
+                                         end=last.stamp))
             time.sleep(0.1)
     c = m["counters"]
     assert m["completed"] and m["gaps"]["unanswered"] == 0, m["gaps"]
@@ -71,7 +111,7 @@ def test_launch_with_a_robot_that_cannot_start_fails_fast_naming_its_log(tmp_pat
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "learned",
+    r = subprocess.run([*CLI, "launch", "--robots", "3", "--estimator", "learned",
                         "--model", str(tmp_path / "missing.pt"), "--lockstep", "--config", str(cfg), "--no-rrd",
                         "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 1, r.stderr

@@ -3,12 +3,12 @@ leader-to-follower state links: the CBF keeps 0 FOV violation steps, the baselin
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from common.recording import verify
+from conftest import CLI
+from fovguard.common.recording import verify
 
 SHORT = """
 [[scenario.stages]]
@@ -27,7 +27,7 @@ alpha_d_rad = 0.0
 
 
 def launch_cmd(out: Path, cfg: Path, controller: str, duration: float, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--env", "oval", "--controller", controller,
+    return [*CLI, "launch", "--robots", "3", "--env", "oval", "--controller", controller,
             "--estimator", "oracle", "--duration", str(duration), "--lockstep", "--config", str(cfg),
             "--out", str(out), *extra]
 
@@ -67,10 +67,10 @@ def _errors(stderr: str) -> list[str]:
 
 
 def test_launch_rejects_bad_input_with_one_line(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "deploy.cli", "launch", "--robots", "1", "--estimator", "oracle",
+    res = subprocess.run([*CLI, "launch", "--robots", "1", "--estimator", "oracle",
                           "--duration", "1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and len(_errors(res.stderr)) == 1 and "--robots" in res.stderr
-    res = subprocess.run([sys.executable, "-m", "deploy.cli", "launch", "--estimator", "oracle", "--duration", "1",
+    res = subprocess.run([*CLI, "launch", "--estimator", "oracle", "--duration", "1",
                           "--set", "link.drop_prob=2", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "drop_prob" in res.stderr and len(_errors(res.stderr)) == 1

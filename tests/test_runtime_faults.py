@@ -4,7 +4,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -12,18 +11,18 @@ from pathlib import Path
 
 import numpy as np
 
-from common.bus import Bus
-from common.config import BusConfig
-from common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
-from common.recording import verify
-from conftest import SHORT, free_port, wait_until
-from deploy.cpu_latency import DEVICE
+from conftest import CLI, SHORT, free_port, wait_until
+from fovguard.common.bus import Bus
+from fovguard.common.config import BusConfig
+from fovguard.common.messages import Camera, Clock, CmdVel, Diag, Odom, State, Stats, Truth
+from fovguard.common.recording import verify
+from fovguard.deploy.cpu_latency import DEVICE
 
 
 def _launch(tmp_path: Path, run: str, port: int, duration: float, rrd: bool = False) -> subprocess.Popen:
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
-    cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--controller", "cbf",
+    cmd = [*CLI, "launch", "--robots", "3", "--controller", "cbf",
            "--estimator", "oracle", "--duration", str(duration), "--lockstep", "--config", str(cfg),
            "--run", run, "--port", str(port),
            *([] if rrd else ["--no-rrd"]), "--insecure", "--out", str(tmp_path / "out")]  # the injector has no key
@@ -57,7 +56,10 @@ def _watch_clock(bus: Bus) -> list:
 
 def _bad_payloads(cls, example: bytes, rng: np.random.Generator) -> list[bytes]:
     """Random bytes, a truncated valid message of the key's type, and a valid message of another kind."""
-    other = Stats("x", 0.0, {}).encode() if cls is not Stats else Clock(0, 0.0, "done", "lockstep", 1, 8.0).encode()
+    if cls is not Stats:
+        other = Stats(source="x", stamp=0.0, counters={}).encode()
+    else:
+        other = Clock(seq=0, stamp=0.0, state="done", clock="lockstep", inc=1, end=8.0).encode()
     return [rng.bytes(int(rng.integers(1, 300))), example[: int(rng.integers(1, len(example)))], other]
 
 
@@ -67,13 +69,14 @@ def test_garbage_on_every_subscribed_key_is_dropped_and_counted_while_the_chain_
         assert wait_until(lambda: len(ticks) > 5, 90), "the chain never started"
         k, rng = bus.keys, np.random.default_rng(0)
         cam = Camera.from_arrays(1, 0, 0.0, np.zeros((120, 160, 3), np.uint8), np.ones((120, 160), np.float32)).encode()
-        targets = [(k.truth(), Truth, Truth(0, 0.0, ((0, 0, 0),) * 3, (False,) * 3).encode()),
-                   (k.clock(), Clock, Clock(0, 0.0, "done", "lockstep", 1, 8.0).encode()),
-                   (k.stats("robot/1"), Stats, Stats("robot/1", 0.0, {"a": 1}).encode())]
+        targets = [(k.truth(), Truth, Truth(seq=0, stamp=0.0, poses=((0, 0, 0),) * 3, visible=(False,) * 3).encode()),
+                   (k.clock(), Clock, Clock(seq=0, stamp=0.0, state="done", clock="lockstep", inc=1, end=8.0).encode()),
+                   (k.stats("robot/1"), Stats, Stats(source="robot/1", stamp=0.0, counters={"a": 1}).encode())]
         for i in range(3):
-            targets += [(k.camera(i), Camera, cam), (k.odom(i), Odom, Odom(i, 0, 0, 0, 0, 0, 0, 0).encode()),
-                        (k.cmd_vel(i), CmdVel, CmdVel(i, 0, 0, 0, 0).encode()),
-                        (k.state(i), State, State(i, 0, 0, 0, 0, 0, 1).encode())]
+            targets += [(k.camera(i), Camera, cam), (k.odom(i), Odom, Odom(robot=i, seq=0, stamp=0, x=0, y=0, theta=0,
+                                                                           v=0, omega=0).encode()),
+                        (k.cmd_vel(i), CmdVel, CmdVel(robot=i, seq=0, stamp=0, v=0, omega=0).encode()),
+                        (k.state(i), State, State(robot=i, seq=0, stamp=0, v=0, omega=0, theta=0, inc=1).encode())]
         targets += [(k.diag(i), Diag, b"\x81\xa2_v\x01") for i in (1, 2)]
         sent = 0
         for _ in range(15):
@@ -161,7 +164,7 @@ def test_ctrl_c_on_the_launcher_stops_every_process_and_still_reports(tmp_path):
     run, port = f"sigint{os.getpid()}", free_port()
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
-    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "oracle",
+    proc = subprocess.Popen([*CLI, "launch", "--robots", "3", "--estimator", "oracle",
                              "--duration", "600", "--config", str(cfg), "--run", run, "--port", str(port),
                              "--no-rrd", "--insecure", "--out", str(tmp_path / "out")], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)

@@ -6,10 +6,11 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from conftest import CLI
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_IP = "10.213.0.1"
@@ -74,11 +75,11 @@ def test_chain_across_network_namespaces(hosts):
     run = f"netns{os.getpid()}"
     common = ["--run", run, "--lockstep", "--insecure", "--set", "camera.width_px=160", "--set", "camera.height_px=120",
               "--set", "link.drop_prob=0.1", "--set", "link.latency_ms=50"]
-    py = [sys.executable, "-m", "deploy.cli"]
+    py = [*CLI]
     hub = f"tcp/{SIM_IP}:7447"
     cmds = {"sim": ["sim", "--robots", "3", "--duration", "3", "--listen", hub, *common]}
     for k in range(3):
-        cmds[f"r{k}"] = ["agent", "--id", str(k), *(["--leader", str(k - 1)] if k else []), "--estimator", "oracle",
+        cmds[f"r{k}"] = ["agent", "--id", str(k), "--estimator", "oracle",
                          "--connect", hub, *common]
     procs = {n: subprocess.Popen(["ip", "netns", "exec", hosts[n][0], *py, *argv], cwd=ROOT, text=True,
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE) for n, argv in cmds.items()}

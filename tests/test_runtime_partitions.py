@@ -6,7 +6,9 @@ simulator's loop for 5 s and another robot's input for 2-10 s."""
 
 import pytest
 
-from deploy.faults import Fault, Hosts, run_fault
+from fovguard.deploy.experiments.faults.analysis import Fault
+from fovguard.deploy.experiments.faults.campaign import run_fault
+from fovguard.deploy.netns import Hosts
 
 pytestmark = pytest.mark.skipif(Hosts.available() is not None, reason=str(Hosts.available()))
 

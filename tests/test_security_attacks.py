@@ -33,12 +33,13 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import zenoh  # noqa: E402
 
-from common.bus import Bus, Keys, session_config  # noqa: E402
-from common.config import BusConfig  # noqa: E402
-from common.messages import Camera, Clock, CmdVel, Odom, State, Truth, new_incarnation  # noqa: E402
-from common.security import SessionSecurity, Topology, load_identity, session_security  # noqa: E402
-from conftest import SHORT, free_port, wait_until  # noqa: E402
-from deploy.keys import make_keys  # noqa: E402
+from conftest import CLI, SHORT, free_port, wait_until  # noqa: E402
+from fovguard.common.bus import Bus, session_config  # noqa: E402
+from fovguard.common.config import BusConfig  # noqa: E402
+from fovguard.common.keys import Keys  # noqa: E402
+from fovguard.common.messages import Camera, Clock, CmdVel, Odom, State, Truth, new_incarnation  # noqa: E402
+from fovguard.common.security import SessionSecurity, Topology, load_identity, session_security  # noqa: E402
+from fovguard.deploy.keys import make_keys  # noqa: E402
 from test_runtime_netns import SIM_IP, hosts  # noqa: E402, F401  (the network-namespace hosts fixture)
 
 ATTACK_W = 3.21  # the attacker's omega for robot 1 [rad/s]: no controller of the chain commands exactly this
@@ -61,7 +62,7 @@ def attack(bus: Bus, seconds: float) -> dict:
     def command(stamp: float) -> None:
         with lock:
             seq[0] += 1
-            bus.publish(k.cmd_vel(1), CmdVel(1, seq[0], stamp, 0.0, ATTACK_W))
+            bus.publish(k.cmd_vel(1), CmdVel(robot=1, seq=seq[0], stamp=stamp, v=0.0, omega=ATTACK_W))
             sent["cmd_vel"] += 1
 
     def on_clock(m: Clock) -> None:
@@ -224,8 +225,8 @@ def test_a_stolen_key_acts_as_its_role_only_and_ingress_alone_holds(leaky_egress
         with Bus(cfg, "node", "robot/2", security=session_security(keys, k, None, "robot-2")) as att:
             time.sleep(1.0)
             for n in range(30):
-                att.publish(k.cmd_vel(1), CmdVel(1, n, 0.0, 0.0, ATTACK_W))
-                att.publish(k.cmd_vel(2), CmdVel(2, n, 0.0, 0.0, ATTACK_W))
+                att.publish(k.cmd_vel(1), CmdVel(robot=1, seq=n, stamp=0.0, v=0.0, omega=ATTACK_W))
+                att.publish(k.cmd_vel(2), CmdVel(robot=2, seq=n, stamp=0.0, v=0.0, omega=ATTACK_W))
                 time.sleep(0.01)
             wait_until(lambda: got[2] >= 30, 3.0)
     finally:
@@ -244,7 +245,7 @@ def test_robot_2s_key_cannot_drive_robot_1_or_forge_its_leader(secure, keys, tmp
     run, port = f"stolen{os.getpid()}{int(secure)}", free_port()
     cfg = tmp_path / "short.toml"
     cfg.write_text(SHORT)
-    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "launch", "--robots", "3", "--estimator", "oracle",
+    proc = subprocess.Popen([*CLI, "launch", "--robots", "3", "--estimator", "oracle",
                              "--duration", "8", "--lockstep", "--config", str(cfg), "--run", run, "--port", str(port),
                              "--no-rrd", *(["--keys", str(keys)] if secure else ["--insecure"]),
                              "--out", str(tmp_path / "out")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -285,11 +286,11 @@ def test_robot_2s_key_across_network_namespaces(secure, hosts, tmp_path):  # noq
     sec = ["--keys", str(keys)] if secure else ["--insecure"]
     common = ["--run", run, "--lockstep", "--set", "camera.width_px=160", "--set", "camera.height_px=120",
               "--set", "security.truth_to_robots=true", *sec]
-    py = [sys.executable, "-m", "deploy.cli"]
+    py = [*CLI]
     hub = f"tcp/{SIM_IP}:7447"
     cmds = {"sim": [*py, "sim", "--robots", "3", "--duration", "4", "--listen", hub, *common]}
     for k in range(3):
-        cmds[f"r{k}"] = [*py, "agent", "--id", str(k), *(["--leader", str(k - 1)] if k else []), "--estimator",
+        cmds[f"r{k}"] = [*py, "agent", "--id", str(k), "--estimator",
                          "oracle", "--connect", hub, *common]
     me = [sys.executable, str(Path(__file__).resolve())]
     helper = ["--connect", hub, "--run", run, *(["--keys", str(keys)] if secure else [])]

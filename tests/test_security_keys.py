@@ -5,7 +5,6 @@ import json
 import shutil
 import stat
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -15,10 +14,12 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from common.bus import Bus, Keys, session_config
-from common.config import BusConfig, ConfigError, load_config
-from common.messages import CmdVel
-from common.security import (
+from conftest import CLI, free_port, wait_until
+from fovguard.common.bus import Bus, session_config
+from fovguard.common.config import BusConfig, ConfigError, load_config
+from fovguard.common.keys import Keys
+from fovguard.common.messages import CmdVel
+from fovguard.common.security import (
     Identity,
     Topology,
     access_control,
@@ -29,9 +30,7 @@ from common.security import (
     router_config,
     session_security,
 )
-from conftest import free_port, wait_until
-from deploy.errors import UsageError
-from deploy.keys import make_keys
+from fovguard.deploy.keys import make_keys
 
 ROOT = Path(__file__).resolve().parents[1]
 K = Keys("t")
@@ -43,7 +42,7 @@ def _ours(stderr: str) -> list[str]:
 
 
 def _cli(*argv) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "deploy.cli", *map(str, argv)], capture_output=True, text=True,
+    return subprocess.run([*CLI, *map(str, argv)], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
 
 
@@ -87,7 +86,7 @@ def test_existing_keys_are_kept_without_force_and_replaced_with_it(tmp_path):
     d = tmp_path / "k"
     make_keys(d, 2)
     before = (d / "ca.crt").read_bytes()
-    with pytest.raises(UsageError, match="--force"):
+    with pytest.raises(ConfigError, match="--force"):
         make_keys(d, 2)
     assert (d / "ca.crt").read_bytes() == before
     make_keys(d, 2, force=True)
@@ -264,7 +263,8 @@ def test_router_config_is_accepted_by_zenoh_and_routes_clients(keys):
             got = []
             sim.subscribe(K.cmd_vel(1), CmdVel, got.append)
             time.sleep(0.5)
-            assert wait_until(lambda: (r1.publish(K.cmd_vel(1), CmdVel(1, 0, 0.0, 0.1, 0.0)), len(got) > 3)[1], 5)
+            assert wait_until(lambda: (r1.publish(K.cmd_vel(1), CmdVel(robot=1, seq=0, stamp=0.0, v=0.1, omega=0.0)),
+                                       len(got) > 3)[1], 5)
     finally:
         router.close()
 
@@ -277,14 +277,14 @@ def test_security_config_and_the_cli_refuse_a_missing_choice(keys, tmp_path):
     assert load_config(toml).security.keys == str(keys)
     res = _cli("sim", "--robots", 2, "--duration", 1)
     assert res.returncode == 2 and "--keys DIR" in res.stderr and len(_ours(res.stderr)) == 1
-    res = _cli("agent", "--id", 1, "--leader", 0, "--estimator", "oracle", "--keys", keys)
+    res = _cli("agent", "--id", 1, "--estimator", "oracle", "--keys", keys)
     assert res.returncode == 2 and "truth_to_robots" in res.stderr, res.stderr
     res = _cli("agent", "--id", 0, "--keys", tmp_path / "nokeys")
     assert res.returncode == 2 and "does not exist" in res.stderr and len(_ours(res.stderr)) == 1
 
 
 def test_insecure_is_said_in_one_warning_line(tmp_path):
-    res = _cli("sim", "--robots", 1, "--duration", 0.2, "--insecure", "--listen", f"tcp/127.0.0.1:{free_port()}",
+    res = _cli("sim", "--robots", 2, "--duration", 0.2, "--insecure", "--listen", f"tcp/127.0.0.1:{free_port()}",
                "--set", "runtime.start_timeout_s=0.5", "--set", "camera.width_px=160", "--set", "camera.height_px=120")
     warnings = [ln for ln in res.stderr.splitlines() if "WARNING" in ln]
     assert res.returncode == 0, res.stderr[-1500:]
@@ -313,7 +313,7 @@ def test_a_secure_robot_that_does_not_follow_the_chain_is_refused_before_it_star
     res = _cli("agent", "--id", 2, "--leader", 0, "--estimator", "oracle", "--keys", keys,
                "--set", "security.truth_to_robots=true")
     assert res.returncode == 2 and _ours(res.stderr) == [
-        "fovguard agent: security: a secure run is a chain: robot 2 follows robot 1 (got leader 0)"], res.stderr
+        "fovguard agent: --leader must be 1 for robot 2: robot i follows robot i - 1"], res.stderr
 
 
 def test_launch_with_a_keys_directory_short_of_a_robot_is_refused_before_any_process_starts(tmp_path):

@@ -10,11 +10,11 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from common.config import load_config
-from common.geometry import PairState, Pose, follower_pose_for, front_point
-from common.labels import BearingClasses
-from sim import robot
-from sim.world import World
+from fovguard.common.config import load_config
+from fovguard.common.geometry import PairState, Pose, follower_pose_for, front_point
+from fovguard.common.labels import BearingClasses
+from fovguard.sim import robot
+from fovguard.sim.world import World
 
 CFG = load_config()
 CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)

@@ -7,8 +7,8 @@ import json
 import cv2
 import pytest
 
-from common.config import FovguardConfig
-from deploy.cli import main
+from fovguard.common.config import FovguardConfig
+from fovguard.deploy.cli import main
 
 CFG_CAM = FovguardConfig().camera
 

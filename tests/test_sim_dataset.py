@@ -10,12 +10,12 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from common import shards
-from common.config import load_config
-from common.geometry import PairState, follower_pose_for, pair_state
-from common.labels import BearingClasses
-from sim import dataset as ds
-from sim.world import World, min_visible_px
+from fovguard.common import shards
+from fovguard.common.config import load_config
+from fovguard.common.geometry import PairState, follower_pose_for, pair_state
+from fovguard.common.labels import BearingClasses
+from fovguard.sim import dataset as ds
+from fovguard.sim.world import World, min_visible_px
 
 CFG = load_config()
 CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
@@ -157,11 +157,11 @@ def test_silhouette_bound_re_renders_the_dataset_and_classifies_from_the_true_ma
     """The centroid classifier reproduces the stored labels' renders (over chunk boundaries and
     a cut last chunk), keeps not-in-view, mostly finds the class, and refuses a dataset whose
     labels do not re-render (another config or version)."""
-    from agents.perception.mlp import BearingMLP
-    from agents.perception.model_io import save_model, settings_from_config
-    from deploy.cli import main
-    from deploy.evaluate import silhouette_bound
-    from sim.silhouette import silhouette_predictions
+    from fovguard.agents.perception.mlp import BearingMLP
+    from fovguard.agents.perception.model_io import save_model, settings_from_config
+    from fovguard.deploy.cli import main
+    from fovguard.deploy.experiments.evaluate import silhouette_bound
+    from fovguard.sim.silhouette import silhouette_predictions
 
     monkeypatch.setattr(ds, "CHUNK", 22)
     meta = ds.generate("oval", 66, "test", 3, tmp_path, CFG, workers=1, progress=False)
@@ -201,7 +201,7 @@ def test_silhouette_bound_re_renders_the_dataset_and_classifies_from_the_true_ma
 def test_a_dataset_without_robots_ahead_is_one_robot_images_and_its_meta_says_so(tmp_path):
     """--robot-ahead-share 0 renders leader and follower only (what datasets were before robots ahead; a
     meta.json without the key re-renders that way), the default puts one in about half of the in-view images."""
-    from sim.silhouette import render_plan
+    from fovguard.sim.silhouette import render_plan
 
     meta0 = ds.generate("oval", 44, "test", 3, tmp_path / "zero", CFG, workers=1, progress=False, ahead_share=0.0)
     meta = ds.generate("oval", 44, "test", 3, tmp_path / "default", CFG, workers=1, progress=False)

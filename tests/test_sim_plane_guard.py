@@ -28,7 +28,7 @@ def _run_script(*args: str, timeout: float) -> dict:
 # ---------------------------------------------------------------- the guard itself (no rendering)
 
 def test_guard_flags_exactly_the_faces_lying_in_the_camera_plane():
-    from sim import plane_guard as pg
+    from fovguard.sim import plane_guard as pg
 
     faces = pg.box_faces((0.0, -10.5), (7.0, 1.2), 0.0)  # the oval pit building's footprint
     eye = (-7.0000005, -5.0)  # the reproducer's optical centre: on the end face's plane x = -7
@@ -49,9 +49,9 @@ def test_guard_flags_exactly_the_faces_lying_in_the_camera_plane():
 def test_every_rendered_box_side_and_gable_end_of_the_scenery_is_guarded(env):
     """Each box pybullet holds (its reported size and pose) has its four sides in the guard's
     face list, and each roof mesh its two gable ends."""
-    from common.config import load_config
-    from sim import plane_guard as pg
-    from sim.world import World
+    from fovguard.common.config import load_config
+    from fovguard.sim import plane_guard as pg
+    from fovguard.sim.world import World
 
     with World(env, load_config(), 2, 88, 88) as w:
         shapes = [v for b in range(p.getNumBodies(physicsClientId=w.client))
@@ -105,11 +105,11 @@ def test_exhaustive_sweep_over_every_face_plane_and_a_1cm_lockstep_grid():
 # ---------------------------------------------------------------- script side
 
 def _reproducer() -> dict:
-    from common.config import FovguardConfig
-    from common.geometry import Pose, pair_state
-    from common.unicycle import integrate_unicycle
-    from sim.robot import LENGTH_M
-    from sim.world import World
+    from fovguard.common.config import FovguardConfig
+    from fovguard.common.geometry import Pose, pair_state
+    from fovguard.common.unicycle import integrate_unicycle
+    from fovguard.sim.robot import LENGTH_M
+    from fovguard.sim.world import World
 
     cfg = FovguardConfig()
     w = World("oval", cfg, 3)
@@ -139,9 +139,9 @@ def _sweep(seed: int, n_random: int, n_on_plane: int, n_lockstep: int) -> dict:
     """Render robot 1 of a 3-robot chain at many poses; n_on_plane < 0 takes every face plane."""
     from tqdm import tqdm
 
-    from common.config import FovguardConfig
-    from common.geometry import Pose
-    from sim.world import World
+    from fovguard.common.config import FovguardConfig
+    from fovguard.common.geometry import Pose
+    from fovguard.sim.world import World
 
     cfg = FovguardConfig()
     d = cfg.controller.d_m

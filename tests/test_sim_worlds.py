@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from common.config import load_config
-from common.geometry import Pose
-from common.labels import BearingClasses
-from common.mission import start_poses
-from sim.truth import frame_truth
-from sim.world import World, min_visible_px
+from fovguard.common.config import load_config
+from fovguard.common.geometry import Pose
+from fovguard.common.labels import BearingClasses
+from fovguard.common.mission import start_poses
+from fovguard.sim.truth import frame_truth
+from fovguard.sim.world import World, min_visible_px
 
 CFG = load_config()
 CLASSES = BearingClasses.from_config(CFG.camera, CFG.estimator)
@@ -107,7 +107,7 @@ def test_every_scenery_shape_is_in_the_world(env):
     """pybullet silently keeps only 16 shapes per createVisualShapeArray: none may be lost."""
     import pybullet as p
 
-    from sim.worlds.scene import Builder
+    from fovguard.sim.worlds.scene import Builder
 
     requested = []
     real_array = Builder._array

@@ -34,9 +34,10 @@ import numpy as np
 import osqp
 from scipy import sparse
 
-from agents.control.margin import ConformalMargin
-from common.config import ActuatorConfig, CameraConfig, CBFConfig, ControllerConfig
-from common.geometry import fov_barriers
+from fovguard.agents.control.margin import ConformalMargin
+from fovguard.common.config import ActuatorConfig, CameraConfig, CBFConfig, ControllerConfig
+from fovguard.common.geometry import fov_barriers
+from fovguard.common.step import FilterStatus
 
 
 class Measurement(NamedTuple):
@@ -105,8 +106,9 @@ class FilterResult:
     active: tuple[bool, bool, bool, bool] = (False, False, False, False)
     modified: bool = False  # the filter changed the nominal command
     slack: float = 0.0  # largest barrier relaxation needed (0 when the QP was feasible)
-    status: str = "passthrough"
+    status: FilterStatus = "passthrough"
     solve_us: float = 0.0
+    detail: str = ""  # the solver's own words where it has them (OSQP's status name)
 
 
 class SafetyFilter(Protocol):
@@ -171,8 +173,9 @@ def _finite(*xs: float) -> bool:
         return False
 
 
-def _stop(nominal: np.ndarray, h: tuple, status: str) -> FilterResult:
-    return FilterResult(u=np.zeros(2), u_nominal=np.asarray(nominal, float), h=h, modified=True, status=status)
+def _stop(nominal: np.ndarray, h: tuple, status: FilterStatus, detail: str = "") -> FilterResult:
+    return FilterResult(u=np.zeros(2), u_nominal=np.asarray(nominal, float), h=h, modified=True, status=status,
+                        detail=detail)
 
 
 def constraint_rows(
@@ -369,10 +372,10 @@ class CBFFilter:
 
     def _hard_solve(
         self, G: list[float], b: list[float], nominal: tuple[float, float]
-    ) -> tuple[tuple[float, float] | None, tuple[bool, ...], str]:
-        """(u, active barriers, status) of the hard QP: the point of the active set OSQP's duals name
-        when OSQP says solved (accurate or not) and that point passes the KKT check, else exact_qp's
-        answer (u None: infeasible)."""
+    ) -> tuple[tuple[float, float] | None, tuple[bool, ...], FilterStatus, str]:
+        """(u, active barriers, status, OSQP's status name) of the hard QP: "solved", the point of the active
+        set OSQP's duals name when OSQP says solved (accurate or not) and that point passes the KKT check,
+        else "exact", exact_qp's answer (u None: infeasible)."""
         Ax, lower = self._hard_Ax, self._hard_l  # hard_qp's layout
         Ax[1], Ax[2], Ax[3], Ax[4], Ax[6], Ax[7], Ax[8], Ax[9] = G[0], G[2], G[4], G[6], G[1], G[3], G[5], G[7]
         lower[2], lower[3], lower[4], lower[5] = b
@@ -389,13 +392,13 @@ class CBFFilter:
                 active.append(6 if yw > 0.0 else 7)
             u = certified_point(self._w, nominal, rows, active)
             if u is not None:
-                return u, barriers, _SOLVED[status_val]
-        status = self._hard.status
+                return u, barriers, "solved", _SOLVED[status_val]
+        detail = self._hard.status
         u = exact_qp(self._w, nominal, rows)
         tight = (False,) * 4 if u is None else tuple(
             a0 * u[0] + a1 * u[1] - c <= _ROW_TOL * (1.0 + abs(c)) for a0, a1, c in rows[:4]
         )
-        return u, tight, f"exact ({status})"
+        return u, tight, "exact", detail
 
     def certify(self, nominal: np.ndarray, meas: Measurement, u_leader: np.ndarray) -> FilterResult:
         """The box-feasible command closest to `nominal` that keeps the barriers invariant; never raises."""
@@ -413,7 +416,7 @@ class CBFFilter:
                                 modified=False, status="solved", solve_us=(time.perf_counter() - t0) * 1e6)
         wv, ww = self._w
         self._q[0], self._q[1] = -wv * nv, -ww * nw
-        u, active, status = self._hard_solve(G, b, (nv, nw))
+        u, active, status, detail = self._hard_solve(G, b, (nv, nw))
         slack = 0.0
         if u is None:
             Axs = self._soft_Ax
@@ -424,19 +427,19 @@ class CBFFilter:
             soft = self._soft
             status_val = soft.solve(self._soft_q, self._soft_l, Axs)
             if status_val not in _SOLVED:
-                return _stop(np.array([nv, nw]), h, f"fallback_stop ({soft.status})")
+                return _stop(np.array([nv, nw]), h, "fallback_stop", soft.status)
             x, y = soft.x, soft.y
             u = float(x[0]), float(x[1])
             if not _finite(*u):
-                return _stop(np.array([nv, nw]), h, "fallback_stop (non-finite solution)")
+                return _stop(np.array([nv, nw]), h, "fallback_stop", "non-finite solution")
             active = tuple(abs(float(yj)) > 1e-9 for yj in y[2:6])
             slack = max(0.0, float(max(x[2:])))
-            status = f"relaxed ({_SOLVED[status_val]})"
+            status, detail = "relaxed", _SOLVED[status_val]
         v, w = min(max(u[0], -vm), vm), min(max(u[1], -wm), wm)
         return FilterResult(
             u=np.array([v, w]), u_nominal=np.array([nv, nw]), h=h, active=active,
             modified=abs(v - nv) > 1e-6 or abs(w - nw) > 1e-6, slack=slack, status=status,
-            solve_us=(time.perf_counter() - t0) * 1e6,
+            solve_us=(time.perf_counter() - t0) * 1e6, detail=detail,
         )
 
 

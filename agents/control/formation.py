@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from common.config import ControllerConfig
+from fovguard.common.config import ControllerConfig
 
 
 def g_matrix(phi: float, L: float, d: float) -> np.ndarray:

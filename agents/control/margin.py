@@ -21,8 +21,8 @@ from __future__ import annotations
 import bisect
 from pathlib import Path
 
-from common.calibration import Calibration, Scene, load_checked, scene_of
-from common.config import FovguardConfig
+from fovguard.common.calibration import Calibration, Scene, load_checked, scene_of
+from fovguard.common.config import FovguardConfig
 
 # (m_L [m], dm_L/dL [1], dm_L/dphi [m/rad], m_phi [rad], dm_phi/dL [rad/m], dm_phi/dphi [1]) at a state: a plain
 # tuple, since building a NamedTuple would cost as much as the rest of the call.

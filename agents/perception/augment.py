@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from common.labels import BearingClasses
+from fovguard.common.labels import BearingClasses
 
 
 def hsv_jitter(img: np.ndarray, rng: np.random.Generator, hue: int = 10, sat: float = 0.3,

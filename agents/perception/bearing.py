@@ -30,10 +30,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.perception.mlp import BearingMLP, to_tensor
-from common.config import MlpPrecision as Precision
-from common.image import to_model_input
-from common.labels import BearingClasses
+from fovguard.agents.perception.mlp import BearingMLP, to_tensor
+from fovguard.common.config import MlpPrecision as Precision
+from fovguard.common.image import to_model_input
+from fovguard.common.labels import BearingClasses
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from agents.perception.augment import Augmenter
-from agents.perception.mlp import to_tensor
+from fovguard.agents.perception.augment import Augmenter
+from fovguard.agents.perception.mlp import to_tensor
 
 _ORDERS = ("phi_ascending", "phi_descending")
 

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from common.config import CameraConfig, PerceptionConfig
+from fovguard.common.config import CameraConfig, PerceptionConfig
 
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1 pixels, x1/y1 exclusive
 

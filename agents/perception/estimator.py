@@ -29,13 +29,13 @@ import cv2
 import numpy as np
 import torch
 
-from agents.perception.bearing import BearingEstimator
-from agents.perception.distance import DistanceEstimator
-from agents.perception.estimate import PerceptionEstimate
-from agents.perception.model_io import load_model, settings_from_config
-from agents.perception.temporal import TemporalFilter
-from common.config import FovguardConfig
-from common.labels import BearingClasses
+from fovguard.agents.perception.bearing import BearingEstimator
+from fovguard.agents.perception.distance import DistanceEstimator
+from fovguard.agents.perception.estimate import PerceptionEstimate
+from fovguard.agents.perception.model_io import load_model, settings_from_config
+from fovguard.agents.perception.temporal import TemporalFilter
+from fovguard.common.config import FovguardConfig
+from fovguard.common.labels import BearingClasses
 
 
 class LearnedEstimator:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import torch
 
-from agents.perception.mlp import BearingMLP
-from common.config import ConfigError, FovguardConfig
+from fovguard.agents.perception.mlp import BearingMLP
+from fovguard.common.config import ConfigError, FovguardConfig
 
 FORMAT = 2
 _FLOAT_KEYS = ("hfov_rad", "depth_min_m", "depth_max_m")

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.perception.estimate import PerceptionEstimate
-from agents.perception.temporal import TemporalFilter
-from common.config import FovguardConfig
-from common.geometry import PairState
+from fovguard.agents.perception.estimate import PerceptionEstimate
+from fovguard.agents.perception.temporal import TemporalFilter
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import PairState
 
 
 class OracleEstimator:

@@ -23,12 +23,12 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from agents.perception.augment import Augmenter
-from agents.perception.datasets import AugmentedImages, collate, dataset_settings, split_indices
-from agents.perception.mlp import BearingMLP, to_tensor
-from agents.perception.model_io import load_model, save_model
-from common import shards
-from common.labels import BearingClasses
+from fovguard.agents.perception.augment import Augmenter
+from fovguard.agents.perception.datasets import AugmentedImages, collate, dataset_settings, split_indices
+from fovguard.agents.perception.mlp import BearingMLP, to_tensor
+from fovguard.agents.perception.model_io import load_model, save_model
+from fovguard.common import shards
+from fovguard.common.labels import BearingClasses
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ import importlib
 import json
 import pkgutil
 
-import deploy.bench
+import fovguard.deploy.experiments.bench
 
 NAME = "bench"
 HELP = "run a benchmark and print its JSON result"
@@ -18,8 +18,8 @@ HELP = "run a benchmark and print its JSON result"
 
 def _targets() -> dict:
     return {
-        m.name: importlib.import_module(f"deploy.bench.{m.name}")
-        for m in pkgutil.iter_modules(deploy.bench.__path__)
+        m.name: importlib.import_module(f"fovguard.deploy.experiments.bench.{m.name}")
+        for m in pkgutil.iter_modules(fovguard.deploy.experiments.bench.__path__)
         if not m.name.startswith("_")
     }
 

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from common.calibration import SCENES
-from common.config import load_config
-from deploy.cli import UsageError
-from deploy.errors import out_file
-from deploy.run_config import CALIBRATION_SEED, DRIVES, add_drive_arguments
-from sim.worlds import ENVS
+from fovguard.common.calibration import SCENES
+from fovguard.common.config import WORLDS, ConfigError, load_config
+from fovguard.deploy.experiments.arguments import CALIBRATION_SEED, DRIVES, add_drive_arguments
+from fovguard.deploy.outputs import out_file
 
 NAME = "calibrate"
 HELP = ("conformal safety margins for a model: render drives with ground truth, score the filtered estimate "
@@ -18,7 +16,7 @@ HELP = ("conformal safety margins for a model: render drives with ground truth, 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="model file from `fovguard train`")
-    add_drive_arguments(p, ENVS, "world to drive in (the scores of all are pooled)", DRIVES, CALIBRATION_SEED,
+    add_drive_arguments(p, WORLDS, "world to drive in (the scores of all are pooled)", DRIVES, CALIBRATION_SEED,
                         "test drives must use others")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage: each bin covers 1 - alpha of its errors")
     p.add_argument("--min-scores", type=int, default=50, help="a bin with fewer scores is pooled with a neighbour")
@@ -28,12 +26,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.drives < 1 or args.frames < 2 or args.seed < 0:
-        raise UsageError("--drives must be >= 1, --frames >= 2 and --seed >= 0")
+        raise ConfigError("--drives must be >= 1, --frames >= 2 and --seed >= 0")
     if not 0.0 < args.alpha < 1.0:
-        raise UsageError(f"--alpha must be in (0, 1), got {args.alpha}")
+        raise ConfigError(f"--alpha must be in (0, 1), got {args.alpha}")
     cfg = load_config(args.config)
     out = out_file(args.out)
-    from deploy.calibrate import calibrate, summary_lines  # torch, pybullet: after the checks
+    from fovguard.deploy.experiments.calibrate import calibrate, summary_lines  # torch, pybullet: after the checks
 
     envs = list(dict.fromkeys(args.env or ["oval"]))
     cal = calibrate(args.model, envs, args.drives, args.seed, args.frames, args.alpha, args.min_scores, cfg)

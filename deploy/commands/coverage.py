@@ -6,12 +6,10 @@ import argparse
 import json
 import time
 
-from common.calibration import SCENES, CalibrationError, load_checked
-from common.config import load_config
-from deploy.cli import UsageError
-from deploy.errors import out_dir
-from deploy.run_config import DRIVES, TEST_SEED, add_drive_arguments
-from sim.worlds import ENVS
+from fovguard.common.calibration import SCENES, CalibrationError, load_checked
+from fovguard.common.config import WORLDS, ConfigError, load_config
+from fovguard.deploy.experiments.arguments import DRIVES, TEST_SEED, add_drive_arguments
+from fovguard.deploy.outputs import out_dir
 
 NAME = "coverage"
 HELP = ("render test drives (seeds the calibrations never used) and measure each bin's coverage of every "
@@ -23,14 +21,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", action="append", required=True, metavar="PATH",
                    help="calibration from `fovguard calibrate` (repeatable: each is judged on the same drives, "
                    "side by side)")
-    add_drive_arguments(p, ENVS, "world of the test drives", DRIVES, TEST_SEED, "refused where a calibration used them")
+    add_drive_arguments(p, WORLDS, "world of the test drives", DRIVES, TEST_SEED,
+                        "refused where a calibration used them")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--config", help="TOML config the calibrations were made with (defaults when omitted)")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.drives < 1 or args.frames < 2 or args.seed < 0:
-        raise UsageError("--drives must be >= 1, --frames >= 2 and --seed >= 0")
+        raise ConfigError("--drives must be >= 1, --frames >= 2 and --seed >= 0")
     cfg = load_config(args.config)
     envs = list(dict.fromkeys(args.env or ["oval"]))
     seeds = tuple(range(args.seed, args.seed + args.drives))
@@ -40,10 +39,10 @@ def run(args: argparse.Namespace) -> int:
             try:
                 cal.check_disjoint(env, seeds)
             except CalibrationError as err:
-                raise UsageError(f"{path}: {err}") from None
+                raise ConfigError(f"{path}: {err}") from None
     out = out_dir(args.out)
-    from deploy.calibrate import render_scores  # torch, pybullet: after the checks
-    from deploy.coverage import bin_coverage, coverage_lines, judge, plot_coverage
+    from fovguard.deploy.experiments.calibrate import render_scores  # torch, pybullet: after the checks
+    from fovguard.deploy.experiments.coverage import bin_coverage, coverage_lines, judge, plot_coverage
 
     t0 = time.monotonic()
     scores = render_scores(args.model, envs, seeds, args.frames, cfg)

@@ -7,18 +7,16 @@ from pathlib import Path
 
 import numpy as np
 
-from common.config import load_config
-from common.shards import SPLITS
-from deploy.cli import UsageError
-from deploy.errors import out_dir
-from sim.worlds import ENVS
+from fovguard.common.config import WORLDS, ConfigError, load_config
+from fovguard.common.shards import SPLITS
+from fovguard.deploy.outputs import out_dir
 
 NAME = "dataset"
 HELP = "render labelled bearing images of a world (uint8 shards + meta.json)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", required=True, choices=ENVS, help="world to render")
+    p.add_argument("--env", required=True, choices=WORLDS, help="world to render")
     p.add_argument("--n", type=int, required=True, help="number of images")
     p.add_argument("--split", required=True, choices=SPLITS)
     p.add_argument("--seed", type=int, default=0)
@@ -54,20 +52,20 @@ def write_preview(out: Path, meta: dict, cols: int = 8, rows: int = 4) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     if args.n < 1:
-        raise UsageError(f"--n must be at least 1, got {args.n}")
+        raise ConfigError(f"--n must be at least 1, got {args.n}")
     if args.seed < 0:
-        raise UsageError(f"--seed must be non-negative, got {args.seed}")
+        raise ConfigError(f"--seed must be non-negative, got {args.seed}")
     if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
     share = args.robot_ahead_share
     if share is not None and not 0.0 <= share <= 1.0:  # also refuses nan
-        raise UsageError(f"--robot-ahead-share must be in [0, 1], got {args.robot_ahead_share}")
+        raise ConfigError(f"--robot-ahead-share must be in [0, 1], got {args.robot_ahead_share}")
     cfg = load_config(args.config)
     out = out_dir(args.out)
     old = sorted(out.glob("shard-*.npz")) + [f for f in (out / "meta.json", out / "preview.png") if f.exists()]
     if old and not args.force:
-        raise UsageError(f"{out} already holds a dataset ({len(old)} files); pass --force to replace it")
-    from sim.dataset import generate  # pybullet, which prints its banner on import: after the checks
+        raise ConfigError(f"{out} already holds a dataset ({len(old)} files); pass --force to replace it")
+    from fovguard.sim.dataset import generate  # pybullet, which prints its banner on import: after the checks
 
     for f in old:
         f.unlink()

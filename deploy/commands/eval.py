@@ -7,9 +7,8 @@ import json
 from pathlib import Path
 from typing import get_args
 
-from common.config import MlpPrecision, load_config
-from deploy.cli import UsageError
-from deploy.errors import out_file
+from fovguard.common.config import ConfigError, MlpPrecision, load_config
+from fovguard.deploy.outputs import out_file
 
 NAME = "eval"
 HELP = "score a bearing model on a dataset (accuracy, within-one, bearing MAE, not-in-view P/R)"
@@ -47,12 +46,16 @@ def _print(title: str, r: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.limit is not None and args.limit < 1:
-        raise UsageError("--limit must be at least 1")
+        raise ConfigError("--limit must be at least 1")
     if args.plot is not None:
         out_file(args.plot, "--plot")
         if not Path(args.plot).parent.is_dir():
-            raise UsageError(f"--plot: no directory {Path(args.plot).parent}")
-    from deploy.evaluate import evaluate, plot_by_distance, silhouette_bound  # torch: after the checks
+            raise ConfigError(f"--plot: no directory {Path(args.plot).parent}")
+    from fovguard.deploy.experiments.evaluate import (  # torch: after the checks
+        evaluate,
+        plot_by_distance,
+        silhouette_bound,
+    )
 
     try:
         result = evaluate(args.model, args.data, precision=args.precision, limit=args.limit)
@@ -60,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             result["silhouette_bound"] = silhouette_bound(args.data, load_config(args.config), limit=args.limit,
                                                           progress=not args.json)
     except (FileNotFoundError, ValueError) as err:
-        raise UsageError(str(err)) from None
+        raise ConfigError(str(err)) from None
     if args.plot is not None:
         plot_by_distance(result, Path(args.plot), title=f"{Path(args.model).name} on {Path(args.data).name}")
     if args.json:

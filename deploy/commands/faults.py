@@ -15,12 +15,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.errors import UsageError, out_dir
-    from deploy.faults import Hosts, run_campaign
+    from fovguard.common.config import ConfigError
+    from fovguard.deploy.experiments.faults.campaign import run_campaign
+    from fovguard.deploy.netns import Hosts
+    from fovguard.deploy.outputs import out_dir
 
     why = Hosts.available()
     if why:
-        raise UsageError(why)
+        raise ConfigError(why)
     out = out_dir(args.out)
     run_campaign(out, args.quick, progress=lambda line: print(line, flush=True))
     print(f"wrote {out / 'faults.md'}, {out / 'faults.png'}")

@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from common.config import BusConfig, ConfigError
-from common.messages import MAX_ROBOTS
-from deploy.errors import UsageError
+from fovguard.common.config import MAX_ROBOTS, BusConfig, ConfigError
 
 NAME = "keys"
 HELP = "make a CA and one key + certificate per process (sim, robot-0..N-1, launcher, router) for a secure run"
@@ -26,18 +24,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.keys import make_keys, write_router_config
+    from fovguard.deploy.keys import make_keys, write_router_config
 
     if not 1 <= args.robots <= MAX_ROBOTS:
-        raise UsageError(f"--robots must be in 1..{MAX_ROBOTS}, got {args.robots}")
+        raise ConfigError(f"--robots must be in 1..{MAX_ROBOTS}, got {args.robots}")
     try:
         BusConfig(run=args.run)
     except ValueError:
-        raise UsageError(f"--run {args.run!r}: expected 1-64 letters, digits, '_' or '-'") from None
+        raise ConfigError(f"--run {args.run!r}: expected 1-64 letters, digits, '_' or '-'") from None
     files = make_keys(args.out, args.robots, force=args.force, days=args.days)
     try:
         router = write_router_config(args.out, args.robots, args.run, args.router_keys_at, args.truth_to_robots)
     except ConfigError as err:
-        raise UsageError(str(err)) from None
+        raise ConfigError(str(err)) from None
     print(json.dumps({"out": args.out, "files": len(files) + 1, "router_config": str(router)}))
     return 0

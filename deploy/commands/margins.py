@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.config import load_config
-from deploy.errors import UsageError, out_dir
-from deploy.run_config import add_experiment_arguments
+from fovguard.common.config import ConfigError, load_config
+from fovguard.deploy.experiments.arguments import add_experiment_arguments
+from fovguard.deploy.outputs import out_dir
 
 NAME = "margins"
 HELP = ("search settings where no margin or the fixed margins let the true leader out of view, then run those "
@@ -22,10 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if not Path(args.model).is_file():
-        raise UsageError(f"model {args.model} not found: train one with `fovguard train` (make demo does)")
+        raise ConfigError(f"model {args.model} not found: train one with `fovguard train` (make demo does)")
     cfg = load_config(args.config)
-    from agents.perception.model_io import load_model, settings_from_config  # torch: after the cheap checks
-    from deploy.margins import run_experiment
+    from fovguard.agents.perception.model_io import load_model, settings_from_config  # torch: after the cheap checks
+    from fovguard.deploy.experiments.margins import run_experiment
 
     load_model(args.model, settings_from_config(cfg))  # refused here, not by the first run
     out = out_dir(args.out)

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.calibration import load_checked
-from common.config import load_config
-from deploy.errors import out_dir
-from deploy.run_config import add_calibration_argument, add_experiment_arguments
+from fovguard.common.calibration import load_checked
+from fovguard.common.config import load_config
+from fovguard.deploy.arguments import add_calibration_argument
+from fovguard.deploy.experiments.arguments import add_experiment_arguments
+from fovguard.deploy.outputs import out_dir
 
 NAME = "report"
 HELP = "run the paper's experiments through `fovguard launch` (lockstep) and write DIR/report.md with figures"
@@ -20,8 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.perception.model_io import load_model, settings_from_config
-    from deploy.report import make_report
+    from fovguard.agents.perception.model_io import load_model, settings_from_config
+    from fovguard.deploy.experiments.report import make_report
 
     cfg = load_config(args.config)
     load_model(args.model, settings_from_config(cfg))  # refused here, not by the first run

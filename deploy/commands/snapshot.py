@@ -9,19 +9,17 @@ import math
 import cv2
 import numpy as np
 
-from common.config import load_config
-from common.image import to_model_input
-from common.labels import BearingClasses
-from deploy.cli import UsageError
-from deploy.errors import out_dir
-from sim.worlds import ENVS
+from fovguard.common.config import WORLDS, ConfigError, load_config
+from fovguard.common.image import to_model_input
+from fovguard.common.labels import BearingClasses
+from fovguard.deploy.outputs import out_dir
 
 NAME = "snapshot"
 HELP = "write a bird's-eye PNG and a follower's-view PNG of a world"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", required=True, choices=ENVS)
+    p.add_argument("--env", required=True, choices=WORLDS)
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--robots", type=int, default=3, help="robots in the chain (default 3)")
     p.add_argument("--config", help="TOML config file (defaults when omitted)")
@@ -35,11 +33,11 @@ def _caption(img: np.ndarray, text: str) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     if args.robots < 2:
-        raise UsageError(f"--robots must be at least 2 (a leader and a follower), got {args.robots}")
+        raise ConfigError(f"--robots must be at least 2 (a leader and a follower), got {args.robots}")
     cfg = load_config(args.config)
     out = out_dir(args.out)
-    from sim.truth import frame_truth  # pybullet, which prints its banner on import: after the checks
-    from sim.world import World
+    from fovguard.sim.truth import frame_truth  # pybullet, which prints its banner on import: after the checks
+    from fovguard.sim.world import World
 
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)
     cam = cfg.camera

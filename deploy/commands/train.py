@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from deploy.cli import UsageError
-from deploy.errors import out_file
+from fovguard.common.config import ConfigError
+from fovguard.deploy.outputs import out_file
 
 NAME = "train"
 HELP = "train the bearing MLP on a dataset made with `fovguard dataset`"
@@ -28,13 +28,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.epochs < 1 or args.batch_size < 1 or args.threads < 1 or not args.lr > 0:
-        raise UsageError("--epochs, --batch-size and --threads must be >= 1 and --lr > 0")
+        raise ConfigError("--epochs, --batch-size and --threads must be >= 1 and --lr > 0")
     if not args.label_sigma >= 0:
-        raise UsageError("--label-sigma must be >= 0")
+        raise ConfigError("--label-sigma must be >= 0")
     if args.limit is not None and args.limit < 2:
-        raise UsageError("--limit must be at least 2")
+        raise ConfigError("--limit must be at least 2")
     out_file(args.out)  # before minutes of training, not at the first checkpoint
-    from agents.perception.train import TrainOptions, train  # torch: after the checks
+    from fovguard.agents.perception.train import TrainOptions, train  # torch: after the checks
 
     opts = TrainOptions(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
                         threads=args.threads, limit=args.limit, init=args.init,
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = train(args.data, args.out, opts)
     except (FileNotFoundError, ValueError) as err:
-        raise UsageError(str(err)) from None
+        raise ConfigError(str(err)) from None
     summary.pop("history")
     print(json.dumps(summary))
     return 0

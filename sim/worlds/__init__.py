@@ -7,18 +7,16 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
-from common.config import FovguardConfig
+from fovguard.common.config import WORLDS, FovguardConfig
 
 if TYPE_CHECKING:
-    from sim.worlds.scene import Builder, WorldSpec
-
-ENVS: tuple[str, ...] = ("oval", "outdoor")  # each a module sim/worlds/<name>.py with build(builder, cfg)
+    from fovguard.sim.worlds.scene import Builder, WorldSpec
 
 
 def build_world(env: str, builder: "Builder", cfg: FovguardConfig) -> "WorldSpec":
     """Add world `env`'s scenery to the builder's client; ValueError for an unknown name.
 
     The world modules (and pybullet) are imported here, so that naming the worlds is cheap."""
-    if env not in ENVS:
-        raise ValueError(f"unknown world {env!r}; choose one of {', '.join(ENVS)}")
-    return importlib.import_module(f"sim.worlds.{env}").build(builder, cfg)
+    if env not in WORLDS:
+        raise ValueError(f"unknown world {env!r}; choose one of {', '.join(WORLDS)}")
+    return importlib.import_module(f"fovguard.sim.worlds.{env}").build(builder, cfg)

@@ -12,11 +12,11 @@ from functools import lru_cache
 
 import numpy as np
 
-from common.config import FovguardConfig
-from common.mission import OvalRoute
-from sim.camera import Lighting
-from sim.worlds import textures as tx
-from sim.worlds.scene import Builder, Footprints, TreeRow, WorldSpec, route_frame, scatter_trees
+from fovguard.common.config import FovguardConfig
+from fovguard.common.mission import OvalRoute
+from fovguard.sim.camera import Lighting
+from fovguard.sim.worlds import textures as tx
+from fovguard.sim.worlds.scene import Builder, Footprints, TreeRow, WorldSpec, route_frame, scatter_trees
 
 STREET_HALF_M = 1.7
 KERB_M = 0.15

@@ -16,9 +16,9 @@ import cv2
 import numpy as np
 import pybullet as p
 
-from common.mission import OvalRoute
-from sim.camera import Lighting
-from sim.plane_guard import box_faces
+from fovguard.common.mission import OvalRoute
+from fovguard.sim.camera import Lighting
+from fovguard.sim.plane_guard import box_faces
 
 MAX_SHAPES_PER_BODY = 16  # pybullet keeps no more visual shapes in one createVisualShapeArray
 

@@ -12,7 +12,7 @@ import math
 import cv2
 import numpy as np
 
-from common.mission import OvalRoute
+from fovguard.common.mission import OvalRoute
 
 
 def ground_grid(extent_m: float, px: int) -> tuple[np.ndarray, np.ndarray]:

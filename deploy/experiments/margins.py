@@ -16,17 +16,17 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from common.calibration import CalibrationError, load_checked
-from common.config import ConfigError, FovguardConfig, dump_config, load_config
-from deploy.report import launch_run
-from deploy.run_config import CALIBRATION_SEED, DRIVE_FRAMES
+from fovguard.common.calibration import CalibrationError, load_checked
+from fovguard.common.config import ConfigError, FovguardConfig, dump_config, load_config
+from fovguard.deploy.experiments.arguments import CALIBRATION_SEED, DRIVE_FRAMES
+from fovguard.deploy.experiments.runs import launch_run
+from fovguard.deploy.processes import CLI
 
 ALPHAS = (0.05, 0.2)
 MARGINS = ("none", "fixed", *(f"conformal {a:g}" for a in ALPHAS))
@@ -141,7 +141,7 @@ class Experiment:
 
     def refusal(self, setting: Setting) -> str | None:
         """Why the model cannot run in a setting (its camera differs from the model's), or None."""
-        from agents.perception.model_io import load_model, settings_from_config
+        from fovguard.agents.perception.model_io import load_model, settings_from_config
 
         try:
             load_model(self.model, settings_from_config(setting_config(setting, 0, self.plan, self.config)))
@@ -161,7 +161,7 @@ class Experiment:
             for p in paths.values():
                 load_checked(p, cfg, self.model)
         except CalibrationError:
-            from deploy.calibrate import calibration_from_scores, render_scores
+            from fovguard.deploy.experiments.calibrate import calibration_from_scores, render_scores
 
             t0 = time.monotonic()
             seeds = tuple(range(CALIBRATION_SEED, CALIBRATION_SEED + self.plan.cal_drives))
@@ -181,7 +181,7 @@ class Experiment:
         cfg = setting_config(setting, seed, self.plan, self.config, extra)
         config = self.out / "configs" / f"{name}.toml"
         config.write_text(dump_config(cfg))
-        cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", str(self.plan.robots), "--env", setting.env,
+        cmd = [*CLI, "launch", "--robots", str(self.plan.robots), "--env", setting.env,
                "--estimator", "learned", "--model", str(self.model), "--lockstep", "--camera-seed", str(seed),
                "--no-rrd", "--config", str(config), "--out", str(self.out / "runs" / name)]
         self.log.append(" ".join(["fovguard", *cmd[3:]]))

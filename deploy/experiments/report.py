@@ -11,21 +11,22 @@ import json
 import math
 import platform
 import shlex
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
 
+from fovguard.deploy.processes import CLI
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from common.config import FovguardConfig, load_config  # noqa: E402
-from deploy.errors import UsageError  # noqa: E402
-from sim.plots import plot_pairs  # noqa: E402
+from fovguard.common.config import ConfigError, FovguardConfig, load_config  # noqa: E402
+from fovguard.deploy.experiments.runs import Run, launch_run  # noqa: E402
+from fovguard.deploy.experiments.text import number  # noqa: E402
+from fovguard.sim.plots import plot_pairs  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -45,13 +46,6 @@ class Plan:
             return cls(stage_scale=0.3, drops=(0.0, 0.3), latencies_ms=(0.0, 100.0), chains=(2, 4), drive_frames=150)
         return cls(stage_scale=1.0, drops=(0.0, 0.1, 0.2, 0.3, 0.5), latencies_ms=(0.0, 50.0, 100.0, 200.0),
                    chains=(2, 4, 6, 8, 10), drive_frames=900)
-
-
-@dataclass
-class Run:
-    name: str
-    metrics: dict
-    record: dict
 
 
 class Reporter:
@@ -81,7 +75,7 @@ class Reporter:
             self.aliases[name] = self.runs[key].name
             return self.runs[key]
         d = self.out / "runs" / name
-        cmd = [sys.executable, "-m", "deploy.cli", "launch", "--robots", str(robots), "--env", env,
+        cmd = [*CLI, "launch", "--robots", str(robots), "--env", env,
                "--controller", controller, "--estimator", estimator, "--duration", f"{self.duration:g}",
                "--drop", f"{drop:g}", "--latency-ms", f"{latency_ms:g}", "--lockstep",
                "--config", str(self.config_path), "--out", str(d)]
@@ -97,39 +91,18 @@ class Reporter:
         return {c: self.launch(f"{tag}-{c}", env=env, robots=robots, controller=c) for c in ("cbf", "baseline")}
 
 
-def launch_run(name: str, cmd: list[str], d: Path, reuse: bool) -> Run:
-    """Run cmd, a `python -m deploy.cli launch ... --out d`, and read the run; with reuse a complete run
-    already in d is read instead. RuntimeError with the run's last line when it fails."""
-    done = d / "metrics.json"
-    if not (reuse and done.is_file() and json.loads(done.read_text()).get("completed")):
-        print(f"[report] {name}: {shlex.join(cmd[2:])}", flush=True)
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        if r.returncode != 0 or not done.is_file():
-            tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["no output"]
-            raise RuntimeError(f"run {name} failed (exit {r.returncode}): {tail[0]}")
-    with np.load(d / "record.npz", allow_pickle=False) as z:
-        record = {k: z[k] for k in z.files}
-    return Run(name, json.loads(done.read_text()), record)
-
-
 def _toml(doc: dict, base: str | None) -> str:
     """A TOML file: the base config's text (if any) with the scenario stages replaced."""
     lines = []
     if base:
         text = Path(base).read_text()
         if "[[scenario.stages]]" in text:
-            raise UsageError("--config must not set scenario.stages: the report sets the stage schedule")
+            raise ConfigError("--config must not set scenario.stages: the report sets the stage schedule")
         lines.append(text.rstrip())
     for st in doc["scenario"]["stages"]:
         lines.append("[[scenario.stages]]")
         lines.extend(f"{k} = {v!r}" for k, v in st.items())
     return "\n".join(lines) + "\n"
-
-
-def _fmt(x, digits=3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "n/a"
-    return f"{x:.{digits}f}" if isinstance(x, float) else str(x)
 
 
 def _pair_rows(run: Run, pair: int) -> dict:
@@ -154,9 +127,9 @@ def _comparison_section(title: str, runs: dict[str, Run], pair: int, png: str) -
         "distance MAE [m] |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
         *[
-            f"| {name} | {r['viol']} | {_fmt(r['first'], 2)} | {_fmt(r['L1'])} / {_fmt(_deg(r['a1']), 2)} | "
-            f"{_fmt(r['L3'])} / {_fmt(_deg(r['a3']), 2)} | {' / '.join(f'{x:.2f}' for x in r['act'])} | "
-            f"{_fmt(r['mae'], 2)} | {_fmt(r['dmae'])} |"
+            f"| {name} | {r['viol']} | {number(r['first'], 2)} | {number(r['L1'])} / {number(_deg(r['a1']), 2)} | "
+            f"{number(r['L3'])} / {number(_deg(r['a3']), 2)} | {' / '.join(f'{x:.2f}' for x in r['act'])} | "
+            f"{number(r['mae'], 2)} | {number(r['dmae'])} |"
             for name, r in (("CBF-QP", c), ("baseline", b))
         ],
         "",
@@ -191,7 +164,7 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
                 calibration: str | None = None) -> Path:
     """Every experiment, its figures and DIR/report.md; calibration: conformal margins for every run."""
     if not model.is_file():
-        raise UsageError(f"model {model} not found: train one with `fovguard train` (make demo does)")
+        raise ConfigError(f"model {model} not found: train one with `fovguard train` (make demo does)")
     out.mkdir(parents=True, exist_ok=True)
     plan = Plan.make(quick)
     rep = Reporter(out, model, plan, reuse, config, calibration)
@@ -217,16 +190,16 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     mae_oval = oval2["cbf"].metrics["pairs"][0].get("bearing_mae_deg")
     mae_out = outdoor2["cbf"].metrics["pairs"][0].get("bearing_mae_deg")
     md += [f"Bearing MAE of the learned estimator in the CBF runs (from the runs' ground truth): "
-           f"oval track {_fmt(mae_oval, 2)} deg, outdoor night {_fmt(mae_out, 2)} deg.", ""]
+           f"oval track {number(mae_oval, 2)} deg, outdoor night {number(mae_out, 2)} deg.", ""]
 
     # 4: temporal filter on one rendered drive.
-    from deploy.drive import filter_figure
+    from fovguard.deploy.experiments.drive import filter_figure
 
     drive = filter_figure(str(model), cfg, "oval", plan.drive_frames, str(out / "fig_filter.png"))
     md += ["## 4. Temporal filter", "", "![filter](fig_filter.png)", "",
            f"Bearing MAE on one rendered oval drive of {plan.drive_frames} frames: raw MLP "
-           f"{_fmt(drive['phi_mae_raw_deg'], 2)} deg, filtered {_fmt(drive['phi_mae_filtered_deg'], 2)} deg "
-           f"(distance: raw {_fmt(drive['L_mae_raw_m'])} m, filtered {_fmt(drive['L_mae_filtered_m'])} m).", ""]
+           f"{number(drive['phi_mae_raw_deg'], 2)} deg, filtered {number(drive['phi_mae_filtered_deg'], 2)} deg "
+           f"(distance: raw {number(drive['L_mae_raw_m'])} m, filtered {number(drive['L_mae_filtered_m'])} m).", ""]
 
     # 5: leader-state drop and latency.
     drops, lats = plan.drops, plan.latencies_ms
@@ -331,7 +304,9 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
 
 def faults_section(out: Path, quick: bool) -> list[str]:
     """Section 7: the fault campaign (deploy/faults.py) in out/faults, or why it could not run here."""
-    from deploy.faults import Hosts, faults_table, run_campaign
+    from fovguard.deploy.experiments.faults.campaign import run_campaign
+    from fovguard.deploy.experiments.faults.table import faults_table
+    from fovguard.deploy.netns import Hosts
 
     md = ["## 7. Faults (3 robots in network namespaces, real time, oracle estimator)", ""]
     why = Hosts.available()
@@ -355,7 +330,7 @@ def margins_section(out: Path, model: Path, quick: bool, reuse: bool, config: st
     if quick:
         return md + ["Not run with --quick (the small version alone takes minutes): "
                      "`fovguard margins --out DIR --quick`; the full one: `fovguard margins --out DIR`.", ""]
-    from deploy.margins import margins_lines, run_experiment
+    from fovguard.deploy.experiments.margins import margins_lines, run_experiment
 
     doc = run_experiment(out / "margins", model, False, reuse, config)
     return md + margins_lines(doc, "margins/margins.png") + [""]

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.calibration import Calibration, Scene
-from deploy.calibrate import bin_names
+from fovguard.common.calibration import Calibration, Scene
+from fovguard.deploy.experiments.calibrate import bin_names
 
 BAND_POINTS = 2.0  # acceptance (oval): every bin with >= JUDGED_SCORES scores within this many points of 1 - alpha
 JUDGED_SCORES = 200

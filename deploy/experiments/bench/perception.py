@@ -21,10 +21,9 @@ import argparse
 import time
 from typing import get_args
 
-import numpy as np
-
-from deploy.cli import UsageError
-from deploy.cpu_latency import realtime_cpu_latency
+from fovguard.common.config import WORLDS, ConfigError
+from fovguard.common.stats import percentiles
+from fovguard.deploy.cpu_latency import realtime_cpu_latency
 
 HELP = "per-frame milliseconds of the learned estimator (MLP, tracker, depth, total) on one thread"
 
@@ -32,13 +31,13 @@ HELP = "per-frame milliseconds of the learned estimator (MLP, tracker, depth, to
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="models/oval.pt", help="model file from `fovguard train`")
     p.add_argument("--frames", type=int, default=300, help="rendered frames to time")
-    p.add_argument("--env", default="oval", choices=("oval", "outdoor"))
+    p.add_argument("--env", default="oval", choices=WORLDS)
     p.add_argument("--config", default=None, help="TOML config (defaults: the paper's values)")
 
 
 def _stats(ms: list[float]) -> dict:
-    a = np.asarray(ms)
-    return {"median": round(float(np.median(a)), 3), "p99": round(float(np.percentile(a, 99)), 3)}
+    q = percentiles(ms, digits=3)
+    return {"median": q["p50"], "p99": q["p99"]}
 
 
 def _spaced(frames: list, period_s: float):
@@ -61,16 +60,16 @@ def _timed_ms(fn, *args) -> float:
 def run(args: argparse.Namespace) -> dict:
     import torch
 
-    from agents.perception.bearing import BearingEstimator
-    from agents.perception.estimate import TIMED_PARTS
-    from agents.perception.estimator import LearnedEstimator
-    from common.config import MlpPrecision, load_config
-    from common.geometry import follower_pose_for
-    from deploy.drive import DriveSpec, drive_states
-    from sim.world import World
+    from fovguard.agents.perception.bearing import BearingEstimator
+    from fovguard.agents.perception.estimate import TIMED_PARTS
+    from fovguard.agents.perception.estimator import LearnedEstimator
+    from fovguard.common.config import MlpPrecision, load_config
+    from fovguard.common.geometry import follower_pose_for
+    from fovguard.deploy.experiments.drive import DriveSpec, drive_states
+    from fovguard.sim.world import World
 
     if args.frames < 10:
-        raise UsageError("--frames must be at least 10")
+        raise ConfigError("--frames must be at least 10")
     cfg = load_config(args.config)
 
     def estimator(concurrent: bool) -> LearnedEstimator:

@@ -12,15 +12,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.control.margin import ConformalMargin
-from agents.core import FollowerCore, LeaderCore, LeaderState, Odometry
-from agents.perception.oracle import OracleEstimator
-from common.config import FovguardConfig
-from common.geometry import pair_state
-from common.link import LinkImpairment
-from common.mission import OvalRoute, start_poses
-from common.step import StepLog
-from common.unicycle import clip_command, integrate_unicycle
+from fovguard.agents.control.margin import ConformalMargin
+from fovguard.agents.core import FollowerCore, LeaderCore
+from fovguard.agents.perception.oracle import OracleEstimator
+from fovguard.common.config import FovguardConfig
+from fovguard.common.geometry import pair_state
+from fovguard.common.link import LinkImpairment
+from fovguard.common.messages import Odom, State
+from fovguard.common.mission import OvalRoute, start_poses
+from fovguard.common.step import StepLog
+from fovguard.common.unicycle import clip_command, integrate_unicycle
 
 
 @dataclass
@@ -58,20 +59,22 @@ def run_chain(
         raise ValueError(f"{len(margins)} margins for {len(oracles)} followers")
     cores = [FollowerCore(cfg, controller, o, m) for o, m in zip(oracles, margins)]
     links = [LinkImpairment.from_config(cfg.link, seed=cfg.link.seed + i) for i in range(1, n_robots)]
-    latest: list[LeaderState | None] = [None] * (n_robots - 1)
+    latest: list[State | None] = [None] * (n_robots - 1)
     steps = StepLog(d)
     n_steps = int(round((duration_s if duration_s is not None else sc.duration_s) / dt))
     u_prev = np.zeros((n_robots, 2))
     for k in range(n_steps + 1):
         t = k * dt
         u = np.zeros((n_robots, 2))
-        odoms = [Odometry(p.x, p.y, p.theta, *u_prev[i], t) for i, p in enumerate(poses)]
+        odoms = [Odom(robot=i, seq=k, stamp=t, x=p.x, y=p.y, theta=p.theta, v=float(u_prev[i, 0]),
+                      omega=float(u_prev[i, 1])) for i, p in enumerate(poses)]
         u[0] = clip_command(leader.step(t, odoms[0]), cfg.actuator)
         records = []
         for j, core in enumerate(cores):
             i = j + 1
             # Robot i-1 publishes its state for this tick; robot i reads what its link delivered.
-            links[j].send(LeaderState(*u[i - 1], poses[i - 1].theta, t, k), t)
+            links[j].send(State(robot=i - 1, seq=k, stamp=t, v=float(u[i - 1, 0]), omega=float(u[i - 1, 1]),
+                                theta=poses[i - 1].theta, inc=0), t)
             for msg in links[j].deliver(t):
                 if latest[j] is None or msg.seq > latest[j].seq:
                     latest[j] = msg

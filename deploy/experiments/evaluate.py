@@ -22,13 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.perception.bearing import BearingEstimator, Precision, class_phi
-from agents.perception.datasets import dataset_settings
-from agents.perception.model_io import check_settings, load_model, settings_from_config
-from agents.perception.train import classes_for
-from common import shards
-from common.config import FovguardConfig, PerceptionConfig
-from common.labels import BearingClasses
+from fovguard.agents.perception.bearing import BearingEstimator, Precision, class_phi
+from fovguard.agents.perception.datasets import dataset_settings
+from fovguard.agents.perception.model_io import check_settings, load_model, settings_from_config
+from fovguard.agents.perception.train import classes_for
+from fovguard.common import shards
+from fovguard.common.config import FovguardConfig, PerceptionConfig
+from fovguard.common.labels import BearingClasses
 
 DISTANCE_EDGES_M = (1.0, 2.0, 4.0, 6.0)  # inner edges of the bands; D_min and D_max close them
 
@@ -119,7 +119,7 @@ def silhouette_bound(data_dir: str | Path, cfg: FovguardConfig, limit: int | Non
                      progress: bool = True) -> dict:
     """The same scores for sim.silhouette's centroid classifier on a dataset made with cfg:
     what a perfect segmentation of the leader gives, a ceiling for an image-only classifier."""
-    from sim.silhouette import silhouette_predictions  # pybullet: only for this analysis
+    from fovguard.sim.silhouette import silhouette_predictions  # pybullet: only for this analysis
 
     meta = shards.read_meta(data_dir)
     settings = dataset_settings(meta, Path(data_dir) / "meta.json")

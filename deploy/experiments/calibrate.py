@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from common.calibration import (
+from fovguard.common.calibration import (
     FORMAT,
     SCENES,
     Calibration,
@@ -47,8 +47,8 @@ from common.calibration import (
     default_edges,
     file_sha256,
 )
-from common.config import FovguardConfig
-from deploy.drive import DriveSpec, drive
+from fovguard.common.config import FovguardConfig
+from fovguard.deploy.experiments.drive import DriveSpec, drive
 
 CALIBRATION_L_RANGE_M = (0.7, 7.5)  # the drives' range sweep [m], geometric: about as long in each range bin
 CALIBRATION_PHI_AMP_RAD = 0.5  # the drives' bearing sweep [rad], no envelope: a third of the time near the edge
@@ -149,7 +149,7 @@ _SCORER: dict = {}  # per worker process: the estimator, the config and one Worl
 
 
 def _init_scorer(model: str, cfg: FovguardConfig) -> None:
-    from agents.perception.estimator import LearnedEstimator  # torch: only for this command
+    from fovguard.agents.perception.estimator import LearnedEstimator  # torch: only for this command
 
     _SCORER.update(est=LearnedEstimator(model, cfg), cfg=cfg, worlds={})
 
@@ -168,7 +168,7 @@ Scores = dict[Scene, dict[str, dict[str, np.ndarray]]]  # scene -> env -> drive_
 def _score_drive(task: Task) -> tuple[Task, dict[str, np.ndarray]]:
     """drive_scores of calibration drive `seed` in world `env` and `scene` (the worker's estimator, reset; the
     camera noise drawn from the seed, so a drive scores alike in any worker)."""
-    from sim.world import World
+    from fovguard.sim.world import World
 
     scene, env, seed, frames = task
     est, cfg, worlds = _SCORER["est"], _SCORER["cfg"], _SCORER["worlds"]
@@ -186,7 +186,7 @@ def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], fr
     """Each scene's and world's scores (drive_scores of its drives with `seeds`, `frames` frames each,
     concatenated in seed order) of the learned estimator of `model`, rendered with cfg's camera, on `workers`
     processes (default: one per core); the scores do not depend on the number of workers."""
-    from agents.perception.estimator import LearnedEstimator
+    from fovguard.agents.perception.estimator import LearnedEstimator
 
     LearnedEstimator(model, cfg).close()  # a bad model is refused here, before any worker starts
     tasks = [(scene, env, s, frames) for scene in SCENES for env in envs for s in seeds]

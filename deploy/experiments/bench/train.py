@@ -17,9 +17,8 @@ import time
 
 import numpy as np
 
-from common.config import FovguardConfig
-from common.labels import BearingClasses
-from deploy.cli import UsageError
+from fovguard.common.config import ConfigError, FovguardConfig
+from fovguard.common.labels import BearingClasses
 
 HELP = "training step cost per image of the bearing MLP by batch size, malloc default vs reused (JSON)"
 POOL = 2048  # distinct random images the batches are drawn from
@@ -38,13 +37,13 @@ def _usage() -> tuple[float, float, int]:
 
 def run(args: argparse.Namespace) -> dict:
     if min(args.batch) < 1 or args.steps < 1 or args.threads < 1:
-        raise UsageError("--batch, --steps and --threads must be >= 1")
+        raise ConfigError("--batch, --steps and --threads must be >= 1")
     import torch  # torch and the training code: only for this target
 
-    from agents.perception.augment import Augmenter
-    from agents.perception.datasets import AugmentedImages, collate
-    from agents.perception.mlp import BearingMLP
-    from agents.perception.train import reuse_freed_memory, torch_threads, train_step
+    from fovguard.agents.perception.augment import Augmenter
+    from fovguard.agents.perception.datasets import AugmentedImages, collate
+    from fovguard.agents.perception.mlp import BearingMLP
+    from fovguard.agents.perception.train import reuse_freed_memory, torch_threads, train_step
 
     cfg = FovguardConfig()
     classes = BearingClasses.from_config(cfg.camera, cfg.estimator)

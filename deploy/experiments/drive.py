@@ -21,9 +21,9 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
-from common.config import FovguardConfig, load_config
-from common.geometry import PairState, follower_pose_for, leader_pose_for, pair_state
-from common.mission import CHAIN_AHEAD
+from fovguard.common.config import WORLDS, FovguardConfig, load_config
+from fovguard.common.geometry import PairState, follower_pose_for, leader_pose_for, pair_state
+from fovguard.common.mission import CHAIN_AHEAD
 
 
 @dataclass(frozen=True)
@@ -169,8 +169,8 @@ def plot_drive(r: dict, cfg: FovguardConfig, title: str, path: str) -> None:
 def filter_figure(model: str, cfg: FovguardConfig, env: str, frames: int, png: str | None, seed: int = 0) -> dict:
     """Drive the learned estimator through `frames` rendered frames of world `env`; scores, and
     the filter figure at png when given."""
-    from agents.perception.estimator import LearnedEstimator
-    from sim.world import World
+    from fovguard.agents.perception.estimator import LearnedEstimator
+    from fovguard.sim.world import World
 
     est = LearnedEstimator(model, cfg)
     with World(env, cfg, 2, seed=seed) as world:
@@ -185,7 +185,7 @@ def filter_figure(model: str, cfg: FovguardConfig, env: str, frames: int, png: s
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="score the learned estimator on a rendered drive")
     ap.add_argument("--model", required=True)
-    ap.add_argument("--env", default="oval", choices=("oval", "outdoor"))
+    ap.add_argument("--env", default="oval", choices=WORLDS)
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", default=None)

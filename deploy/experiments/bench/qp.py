@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from common.calibration import (
+from fovguard.common.calibration import (
     FORMAT,
     Calibration,
     DataSource,
@@ -29,7 +29,8 @@ from common.calibration import (
     default_edges,
     load_calibration,
 )
-from common.config import FovguardConfig, load_config
+from fovguard.common.config import FovguardConfig, load_config
+from fovguard.common.stats import percentiles
 
 BLOCK = 50
 HELP = "median/p99 microseconds of one CBF-QP filter call vs a fresh OSQP setup and a cvxpy rebuild"
@@ -58,8 +59,8 @@ def example_calibration(cfg: FovguardConfig) -> Calibration:
 
 
 def _states(n: int, seed: int, cfg: FovguardConfig):
-    from agents.control.cbf import Measurement
-    from agents.control.formation import FormationController
+    from fovguard.agents.control.cbf import Measurement
+    from fovguard.agents.control.formation import FormationController
 
     rng = np.random.default_rng(seed)
     ctrl = FormationController(cfg.controller)
@@ -71,8 +72,8 @@ def _states(n: int, seed: int, cfg: FovguardConfig):
 
 
 def _stats(us: list[float]) -> dict:
-    a = np.asarray(us)
-    return {"median": round(float(np.median(a)), 2), "p99": round(float(np.percentile(a, 99)), 2)}
+    q = percentiles(us, digits=2)
+    return {"median": q["p50"], "p99": q["p99"]}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -80,8 +81,8 @@ def run(args: argparse.Namespace) -> dict:
     import osqp
     from scipy import sparse
 
-    from agents.control.cbf import CBFFilter, SafeSet, constraint_rows, exact_qp, qp_rows
-    from agents.control.margin import ConformalMargin
+    from fovguard.agents.control.cbf import CBFFilter, SafeSet, constraint_rows, exact_qp, qp_rows
+    from fovguard.agents.control.margin import ConformalMargin
 
     cfg = FovguardConfig()
     safe = SafeSet.from_config(cfg.camera, cfg.cbf)

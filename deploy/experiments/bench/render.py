@@ -18,17 +18,15 @@ import time
 
 import numpy as np
 
-from common.config import load_config
-from common.geometry import Pose
-from deploy.cli import UsageError
-from sim.worlds import ENVS
+from fovguard.common.config import WORLDS, ConfigError, load_config
+from fovguard.common.geometry import Pose
 
 HELP = "frames/s of one camera at 88x88 and native resolution, and labelled dataset images/s"
 BLOCK = 20
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", choices=ENVS, default="oval")
+    p.add_argument("--env", choices=WORLDS, default="oval")
     p.add_argument("--frames", type=int, default=300, help="frames per resolution")
     p.add_argument("--dataset-n", type=int, default=4000, help="images of the dataset run (0 skips it)")
     p.add_argument("--workers", type=int, default=None, help="dataset workers (default: all cores)")
@@ -36,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _frame_rates(env: str, cfg, frames: int, sizes: dict[str, tuple[int, int]]) -> dict[str, float]:
-    from sim.world import World
+    from fovguard.sim.world import World
 
     rates: dict[str, list[float]] = {k: [] for k in sizes}
     with World(env, cfg, 2) as world:
@@ -55,10 +53,10 @@ def _frame_rates(env: str, cfg, frames: int, sizes: dict[str, tuple[int, int]]) 
 
 
 def run(args: argparse.Namespace) -> dict:
-    from sim.dataset import generate
+    from fovguard.sim.dataset import generate
 
     if args.frames < 1 or args.dataset_n < 0:
-        raise UsageError("--frames must be >= 1 and --dataset-n >= 0")
+        raise ConfigError("--frames must be >= 1 and --dataset-n >= 0")
     cfg = load_config(args.config)
     cam = cfg.camera
     load_before = os.getloadavg()[0]

@@ -31,13 +31,14 @@ import time
 import numpy as np
 import zenoh
 
-from common.bus import Bus, Keys
-from common.config import BusConfig
-from common.messages import Camera
-from common.security import Topology, session_security
-from deploy.cpu_latency import realtime_cpu_latency
-from deploy.keys import make_keys
-from deploy.processes import free_port
+from fovguard.common.bus import Bus
+from fovguard.common.config import BusConfig, ConfigError
+from fovguard.common.keys import Keys
+from fovguard.common.messages import Camera
+from fovguard.common.security import Topology, session_security
+from fovguard.deploy.cpu_latency import realtime_cpu_latency
+from fovguard.deploy.keys import make_keys
+from fovguard.deploy.processes import free_port
 
 FOLLOWER_TIMINGS = ("compute_p50_ms", "compute_p99_ms", "estimate_p50_ms", "estimate_p99_ms",
                     "estimate_mlp_p50_ms", "estimate_tracker_p50_ms", "estimate_depth_p50_ms")
@@ -163,12 +164,11 @@ def tls_vs_tcp(payload: Camera, samples: int) -> dict:
 
 def _launch(args: argparse.Namespace, secure: bool) -> tuple[dict, argparse.Namespace]:
     """One real-time run: its metrics and its launch arguments."""
-    from deploy.commands.launch import add_arguments as launch_arguments
-    from deploy.launch import launch
+    from fovguard.deploy.launch import add_launch_arguments, launch
 
     with tempfile.TemporaryDirectory(prefix="fovguard-bench-loop-") as out:
         p = argparse.ArgumentParser()
-        launch_arguments(p)
+        add_launch_arguments(p)
         argv = ["--robots", str(args.robots), "--duration", str(args.duration), "--estimator", args.estimator,
                 "--no-rrd", "--out", out, *([] if secure else ["--insecure"])]
         if args.model:
@@ -202,11 +202,11 @@ def _security_cost(runs: dict[bool, list[dict]]) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from deploy.cli import UsageError
-    from deploy.run_config import config_from_args
+
+    from fovguard.deploy.arguments import config_from_args
 
     if args.pairs < 1:
-        raise UsageError(f"--pairs must be at least 1, got {args.pairs}")
+        raise ConfigError(f"--pairs must be at least 1, got {args.pairs}")
     runs: dict[bool, list[dict]] = {False: [], True: []}
     for k in range(args.pairs):  # insecure, secure, secure, insecure, ...: a drift of the machine hits both
         for secure in ((False, True) if k % 2 == 0 else (True, False)):
