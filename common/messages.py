@@ -136,6 +136,15 @@ class Message:
         return f"{cls.KIND}: missing {sorted(names - keys)} extra {sorted(keys - names)}"
 
 
+@dataclass(frozen=True, kw_only=True)
+class RobotMessage(Message):
+    """The fields every message about one robot starts with: which robot, its sequence number, its stamp."""
+
+    robot: Annotated[int, count]
+    seq: Annotated[int, count]
+    stamp: Annotated[float, num]  # run clock [s]
+
+
 def _camera_header_layout(kind: str) -> tuple[struct.Struct, tuple[bytes, ...]]:
     """The start of a Camera payload: the 4-byte length and the msgpack map {"_v", "_k", "robot",
     "seq", "stamp", "width", "height", "_b": [rgb bytes, depth bytes]}, every number at full width
@@ -152,14 +161,11 @@ def _camera_header_layout(kind: str) -> tuple[struct.Struct, tuple[bytes, ...]]:
 
 
 @wire(repr=False)
-class Camera(Message):
+class Camera(RobotMessage):
     """One RGB-D frame of robot `robot`'s body-fixed camera, stamped with simulation time [s]."""
 
     KIND: ClassVar[str] = "camera"
     BLOBS: ClassVar[tuple[str, ...]] = ("rgb", "depth_mm")
-    robot: Annotated[int, count]
-    seq: Annotated[int, count]
-    stamp: Annotated[float, num]
     width: Annotated[int, count]
     height: Annotated[int, count]
     rgb: bytes | memoryview  # H*W*3 uint8, row-major, row 0 at the top
@@ -266,13 +272,10 @@ def _camera_head(robot: int, seq: int, stamp: float, width: int, height: int) ->
 
 
 @wire
-class Odom(Message):
+class Odom(RobotMessage):
     """Robot's own odometry and IMU heading: world-frame pose [m, m, rad], body-frame velocity [m/s, rad/s]."""
 
     KIND: ClassVar[str] = "odom"
-    robot: Annotated[int, count]
-    seq: Annotated[int, count]
-    stamp: Annotated[float, num]
     x: Annotated[float, num]
     y: Annotated[float, num]
     theta: Annotated[float, num]
@@ -285,13 +288,10 @@ class Odom(Message):
 
 
 @wire
-class CmdVel(Message):
+class CmdVel(RobotMessage):
     """Body-frame command [m/s, rad/s]; stamp = the stamp of the frame/odometry it answers."""
 
     KIND: ClassVar[str] = "cmd_vel"
-    robot: Annotated[int, count]
-    seq: Annotated[int, count]
-    stamp: Annotated[float, num]
     v: Annotated[float, num]
     omega: Annotated[float, num]
 
@@ -303,14 +303,11 @@ def new_incarnation() -> int:
 
 
 @wire
-class State(Message):
+class State(RobotMessage):
     """What a robot tells its follower: its command [m/s, rad/s], IMU heading (world frame) [rad] and when they
     were valid (run clock) [s]. seq counts up within one incarnation `inc` of the sending process (new_incarnation)."""
 
     KIND: ClassVar[str] = "state"
-    robot: Annotated[int, count]
-    seq: Annotated[int, count]
-    stamp: Annotated[float, num]
     v: Annotated[float, num]
     omega: Annotated[float, num]
     theta: Annotated[float, num]
@@ -353,14 +350,11 @@ class Clock(Message):
 
 
 @wire
-class Diag(Message, StepRecord):
+class Diag(RobotMessage, StepRecord):
     """A follower's step record (common.step.StepRecord: estimates, set points, filter) with its
     robot, sequence number and stamp, the command it applied and its timings, for metrics and logs."""
 
     KIND: ClassVar[str] = "diag"
-    robot: Annotated[int, count]
-    seq: Annotated[int, count]
-    stamp: Annotated[float, num]
     u: Annotated[tuple, vec(2, num)]  # the applied command [v, omega]
     box: Annotated[tuple, vec(4, nan_ok)]  # tracker box (x0, y0, x1, y1) [px], NaN when none
     leader_age_s: Annotated[float, nan_ok]

@@ -67,7 +67,7 @@ RUN pip install --no-deps --no-index /tmp/wheels/*.whl \
 USER fovguard
 WORKDIR /home/fovguard
 RUN rerun analytics disable \
- && python3 -c "import agents, common, deploy, sim, torch, zenoh, pybullet, cv2, rerun" \
+ && python3 -c "import fovguard.agents.core, fovguard.sim.world, fovguard.deploy.cli, torch, zenoh, pybullet, cv2, rerun" \
  && fovguard --help >/dev/null
 
 # The bearing model, the runs' outputs and the run's keys go to /models, /runs and /keys: mount volumes
