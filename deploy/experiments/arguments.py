@@ -32,3 +32,11 @@ def add_drive_arguments(p: argparse.ArgumentParser, envs: tuple[str, ...], env_h
     p.add_argument("--drives", type=int, default=drives, help="drives per world and scene of the chain (head, chain)")
     p.add_argument("--frames", type=int, default=DRIVE_FRAMES, help="frames per drive (30 per second)")
     p.add_argument("--seed", type=int, default=seed, help=f"drives use seeds SEED .. SEED+DRIVES-1 ({seed_rule})")
+
+
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """Where a campaign's tasks run (deploy/experiments/executor.py): --address of a Ray cluster, --workers."""
+    p.add_argument("--address", metavar="HOST:PORT",
+                   help="run the tasks on this Ray cluster (env RAY_ADDRESS; 'local' starts one here; needs "
+                   "pip install 'fovguard[cluster]'); default: local processes")
+    p.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: one per core)")

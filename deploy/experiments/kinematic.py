@@ -40,9 +40,12 @@ class ChainLog:
 def run_chain(
     cfg: FovguardConfig, n_robots: int, controller: str, route: OvalRoute | None = None,
     duration_s: float | None = None, margins: list[ConformalMargin | None] | None = None,
+    estimators: list | None = None,
 ) -> ChainLog:
     """Simulate the chain through the stage schedule (or duration_s) and return its log; margins: follower i's
-    conformal margins at i - 1 when cfg.cbf.margin is 'conformal' (agents.control.margin.load_margin)."""
+    conformal margins at i - 1 when cfg.cbf.margin is 'conformal' (agents.control.margin.load_margin);
+    estimators: follower i's at i - 1 in place of the oracle, each given the truth by set_truth (the
+    falsification's perception-error model, deploy/experiments/falsify/errors.py)."""
     if n_robots < 2:
         raise ValueError("a chain needs at least 2 robots")
     sc, d, dt = cfg.scenario, cfg.controller.d_m, cfg.sim.dt_s
@@ -50,10 +53,12 @@ def run_chain(
     poses = start_poses(cfg, route, n_robots)
     leader = LeaderCore(cfg, route)
     est_cfg = cfg.estimator
-    oracles = [
+    oracles = estimators or [
         OracleEstimator(cfg, est_cfg.noise_L_std_m, est_cfg.noise_phi_std_rad, seed=cfg.estimator.oracle_seed + i)
         for i in range(1, n_robots)
     ]
+    if len(oracles) != n_robots - 1:
+        raise ValueError(f"{len(oracles)} estimators for {n_robots - 1} followers")
     margins = margins or [None] * len(oracles)
     if len(margins) != len(oracles):
         raise ValueError(f"{len(margins)} margins for {len(oracles)} followers")
