@@ -6,7 +6,7 @@ import argparse
 
 from fovguard.common.calibration import SCENES
 from fovguard.common.config import WORLDS, ConfigError, load_config
-from fovguard.deploy.experiments.arguments import CALIBRATION_SEED, DRIVES, add_drive_arguments
+from fovguard.deploy.experiments.arguments import CALIBRATION_SEED, DRIVES, add_drive_arguments, add_executor_arguments
 from fovguard.deploy.outputs import out_file
 
 NAME = "calibrate"
@@ -22,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-scores", type=int, default=50, help="a bin with fewer scores is pooled with a neighbour")
     p.add_argument("--out", required=True, help="calibration file to write, e.g. models/oval.cal.json")
     p.add_argument("--config", help="TOML config of the runs the calibration is for (defaults when omitted)")
+    add_executor_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,9 +33,15 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     out = out_file(args.out)
     from fovguard.deploy.experiments.calibrate import calibrate, summary_lines  # torch, pybullet: after the checks
+    from fovguard.deploy.experiments.executor import make_executor
 
     envs = list(dict.fromkeys(args.env or ["oval"]))
-    cal = calibrate(args.model, envs, args.drives, args.seed, args.frames, args.alpha, args.min_scores, cfg)
+    executor = make_executor(args.address, args.workers)
+    try:
+        cal = calibrate(args.model, envs, args.drives, args.seed, args.frames, args.alpha, args.min_scores, cfg,
+                        executor=executor)
+    finally:
+        executor.close()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(cal.model_dump_json(indent=1) + "\n")

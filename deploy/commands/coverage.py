@@ -8,7 +8,7 @@ import time
 
 from fovguard.common.calibration import SCENES, CalibrationError, load_checked
 from fovguard.common.config import WORLDS, ConfigError, load_config
-from fovguard.deploy.experiments.arguments import DRIVES, TEST_SEED, add_drive_arguments
+from fovguard.deploy.experiments.arguments import DRIVES, TEST_SEED, add_drive_arguments, add_executor_arguments
 from fovguard.deploy.outputs import out_dir
 
 NAME = "coverage"
@@ -25,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "refused where a calibration used them")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--config", help="TOML config the calibrations were made with (defaults when omitted)")
+    add_executor_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,9 +44,14 @@ def run(args: argparse.Namespace) -> int:
     out = out_dir(args.out)
     from fovguard.deploy.experiments.calibrate import render_scores  # torch, pybullet: after the checks
     from fovguard.deploy.experiments.coverage import bin_coverage, coverage_lines, judge, plot_coverage
+    from fovguard.deploy.experiments.executor import make_executor
 
     t0 = time.monotonic()
-    scores = render_scores(args.model, envs, seeds, args.frames, cfg)
+    executor = make_executor(args.address, args.workers)
+    try:
+        scores = render_scores(args.model, envs, seeds, args.frames, cfg, executor=executor)
+    finally:
+        executor.close()
     panels = []
     for path, cal in cals.items():
         label = " + ".join(d.env for d in cal.chain.data) + f", alpha {cal.alpha:g}"

@@ -27,12 +27,10 @@ every group has enough; each bin then carries its group's quantile, and the merg
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from fovguard.common.calibration import (
     FORMAT,
@@ -47,8 +45,9 @@ from fovguard.common.calibration import (
     default_edges,
     file_sha256,
 )
-from fovguard.common.config import FovguardConfig
+from fovguard.common.config import FovguardConfig, config_from_dict
 from fovguard.deploy.experiments.drive import DriveSpec, drive
+from fovguard.deploy.experiments.executor import Asset, Executor, LocalExecutor, worker_cache
 
 CALIBRATION_L_RANGE_M = (0.7, 7.5)  # the drives' range sweep [m], geometric: about as long in each range bin
 CALIBRATION_PHI_AMP_RAD = 0.5  # the drives' bearing sweep [rad], no envelope: a third of the time near the edge
@@ -145,80 +144,59 @@ def drive_spec(seed: int, frames: int, scene: Scene) -> DriveSpec:
                      seed=seed, robot_ahead=scene == "chain")
 
 
-_SCORER: dict = {}  # per worker process: the estimator, the config and one World per (env, scene)
-
-
-def _init_scorer(model: str, cfg: FovguardConfig) -> None:
-    from fovguard.agents.perception.estimator import LearnedEstimator  # torch: only for this command
-
-    _SCORER.update(est=LearnedEstimator(model, cfg), cfg=cfg, worlds={})
-
-
-def _close_scorer() -> None:
-    for world in _SCORER.pop("worlds", {}).values():
-        world.close()
-    if "est" in _SCORER:
-        _SCORER.pop("est").close()
-
-
 Task = tuple[Scene, str, int, int]  # (scene, env, seed, frames) of one drive
 Scores = dict[Scene, dict[str, dict[str, np.ndarray]]]  # scene -> env -> drive_scores' arrays, drives concatenated
 
 
-def _score_drive(task: Task) -> tuple[Task, dict[str, np.ndarray]]:
-    """drive_scores of calibration drive `seed` in world `env` and `scene` (the worker's estimator, reset; the
-    camera noise drawn from the seed, so a drive scores alike in any worker)."""
+def _score_drive(shared: tuple[Asset, dict], task: Task) -> dict[str, np.ndarray]:
+    """drive_scores of calibration drive `seed` in world `env` and `scene` (an executor task: shared is the model
+    file and the config; the worker keeps its estimator and one World per (env, scene), the estimator reset per
+    drive and the camera noise drawn from the seed, so a drive scores alike on any worker)."""
+    from fovguard.agents.perception.estimator import LearnedEstimator  # torch: only for this command
     from fovguard.sim.world import World
 
     scene, env, seed, frames = task
-    est, cfg, worlds = _SCORER["est"], _SCORER["cfg"], _SCORER["worlds"]
-    if (env, scene) not in worlds:
-        worlds[env, scene] = World(env, cfg, 3 if scene == "chain" else 2)
-    world = worlds[env, scene]
+    model, cfg_data = shared
+    keep = worker_cache()
+    if "cfg" not in keep:
+        keep["cfg"] = config_from_dict(cfg_data)
+        keep["est"] = LearnedEstimator(model.path(), keep["cfg"])
+    cfg, est = keep["cfg"], keep["est"]
+    if ("world", env, scene) not in keep:
+        keep["world", env, scene] = World(env, cfg, 3 if scene == "chain" else 2)
+    world = keep["world", env, scene]
     world.reseed(seed)
     est.reset()
     rows = drive(world, est.estimate, drive_spec(seed, frames, scene), cfg, progress=False)
-    return task, drive_scores(rows, cfg)
+    return drive_scores(rows, cfg)
 
 
 def render_scores(model: str | Path, envs: list[str], seeds: tuple[int, ...], frames: int, cfg: FovguardConfig,
-                  progress: bool = True, workers: int | None = None) -> Scores:
+                  progress: bool = True, workers: int | None = None, executor: Executor | None = None) -> Scores:
     """Each scene's and world's scores (drive_scores of its drives with `seeds`, `frames` frames each,
-    concatenated in seed order) of the learned estimator of `model`, rendered with cfg's camera, on `workers`
-    processes (default: one per core); the scores do not depend on the number of workers."""
+    concatenated in seed order) of the learned estimator of `model`, rendered with cfg's camera, one drive a task
+    on `executor` (default: local processes, `workers` of them, one per core by default); the scores do not
+    depend on the executor or the number of workers. The model file travels to the workers with the tasks."""
     from fovguard.agents.perception.estimator import LearnedEstimator
 
     LearnedEstimator(model, cfg).close()  # a bad model is refused here, before any worker starts
     tasks = [(scene, env, s, frames) for scene in SCENES for env in envs for s in seeds]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
-    done: dict[Task, dict[str, np.ndarray]] = {}
-    with tqdm(total=len(tasks), unit="drive", desc="rendered drives", disable=not progress) as bar:
-        if workers == 1:
-            _init_scorer(str(model), cfg)
-            try:
-                for task in tasks:
-                    done[task] = _score_drive(task)[1]
-                    bar.update()
-            finally:
-                _close_scorer()
-        else:
-            with mp.get_context("spawn").Pool(workers, initializer=_init_scorer, initargs=(str(model), cfg)) as pool:
-                for task, sc in pool.imap_unordered(_score_drive, tasks):
-                    done[task] = sc
-                    bar.update()
-                pool.close()
-                pool.join()  # workers exit cleanly (terminated, they would leave their semaphores behind)
+    ex = executor or LocalExecutor(min(workers or os.cpu_count() or 1, len(tasks)))
+    results = ex.map(_score_drive, tasks, (Asset.of(model), cfg.model_dump(mode="json")), desc="rendered drives",
+                     progress=progress)
+    done = dict(zip(tasks, results))
     return {scene: {env: {k: np.concatenate([done[scene, env, s, frames][k] for s in seeds])
                           for k in done[scene, env, seeds[0], frames]} for env in envs} for scene in SCENES}
 
 
 def calibrate(model: str | Path, envs: list[str], drives: int, seed: int, frames: int, alpha: float,
-              min_scores: int, cfg: FovguardConfig, progress: bool = True) -> Calibration:
+              min_scores: int, cfg: FovguardConfig, progress: bool = True, executor: Executor | None = None
+              ) -> Calibration:
     """Render `drives` drives of `frames` frames in each world and scene (seeds seed .. seed + drives - 1), score the
     learned estimator of `model` on them and return the calibration (nothing is written)."""
     check_alpha(alpha, min_scores)
     seeds = tuple(range(seed, seed + drives))
-    scores = render_scores(model, envs, seeds, frames, cfg, progress)
+    scores = render_scores(model, envs, seeds, frames, cfg, progress, executor=executor)
     return calibration_from_scores(model, scores, seeds, frames, alpha, min_scores, cfg)
 
 

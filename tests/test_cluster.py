@@ -1,6 +1,7 @@
 """The executor on a local Ray instance on loopback (2 CPUs): the same small falsification campaign gives the same
 summary.json and trials.json as on local processes, and a Ray worker killed mid-campaign loses no trial and
-counts none twice; locally, a worker that dies has its task run again. Skipped without the cluster extra."""
+counts none twice; a calibration made on Ray is the local one to the byte; locally, a worker that dies has its task
+run again. Skipped without the cluster extra."""
 
 from __future__ import annotations
 
@@ -131,3 +132,25 @@ def test_a_local_worker_that_dies_has_its_task_run_again(tmp_path):
     ex = LocalExecutor(2)
     assert ex.map(_die_once, list(range(6)), str(tmp_path / "died"), progress=False) == [0, 1, 4, 9, 16, 25]
     assert (tmp_path / "died").exists() and ex.retried >= 1
+
+
+def test_a_calibration_on_ray_is_the_local_one_bit_for_bit(tmp_path, cluster, model):
+    """The model file reaches the Ray workers as bytes (no shared file system needed); the file written is the
+    same to the byte."""
+    from fovguard.common.config import FovguardConfig
+    from fovguard.deploy.experiments.calibrate import calibrate
+
+    cfg = FovguardConfig()
+    files = []
+    for ex in (LocalExecutor(2), RayExecutor()):
+        cal = calibrate(model, ["oval"], 2, 1000, 30, 0.2, 4, cfg, progress=False, executor=ex)
+        files.append(cal.model_dump_json(indent=1))
+    assert files[0] == files[1]
+    assert sum(d.scores for d in json_tables(files[0])) > 0
+
+
+def json_tables(text: str) -> list:
+    from fovguard.common.calibration import SCENES, Calibration
+
+    cal = Calibration.model_validate_json(text)
+    return [d for s in SCENES for d in cal.table(s).data]
