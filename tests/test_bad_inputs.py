@@ -273,9 +273,9 @@ def test_bad_endpoints_are_refused_before_any_session(tmp_path):
 
 def test_the_command_line_is_built_without_the_heavy_libraries():
     """Every `fovguard` call builds the parser of every command, so a refusal or --help must not wait for
-    torch, the viewer, plotting, the simulator or the solvers (seconds of imports): a command imports them
-    in its run, after its checks."""
-    heavy = ("torch", "rerun", "matplotlib", "pybullet", "cvxpy", "osqp")
+    torch, the viewer, plotting, the simulator, the solvers or the cluster extra (seconds of imports): a command
+    imports them in its run, after its checks."""
+    heavy = ("torch", "rerun", "matplotlib", "pybullet", "cvxpy", "osqp", "ray", "optuna")
     code = ("import sys; from deploy.cli import build_parser; build_parser(); "
             f"print(' '.join(m for m in {heavy!r} if m in sys.modules))")
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)

@@ -92,7 +92,7 @@ def test_the_table_lists_the_search_and_every_setting_and_margin(tmp_path):
 def test_calibrations_are_made_once_per_world_and_camera_and_reused(tmp_path, model, monkeypatch):
     rendered = []
 
-    def fake_scores(model, envs, seeds, frames, cfg, progress=True):
+    def fake_scores(model, envs, seeds, frames, cfg, progress=True, **where):
         rendered.append((tuple(envs), seeds, frames, cfg.camera.rgb_noise_std))
         rng = np.random.default_rng(0)
         n = 2000

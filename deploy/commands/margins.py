@@ -28,7 +28,13 @@ def run(args: argparse.Namespace) -> int:
     from fovguard.deploy.experiments.margins import run_experiment
 
     load_model(args.model, settings_from_config(cfg))  # refused here, not by the first run
+    from fovguard.deploy.experiments.executor import make_executor
+
     out = out_dir(args.out)
-    doc = run_experiment(out, Path(args.model), args.quick, args.reuse, args.config)
+    executor = make_executor(args.address, args.workers or 1)  # runs one at a time here unless --workers
+    try:
+        doc = run_experiment(out, Path(args.model), args.quick, args.reuse, args.config, executor)
+    finally:
+        executor.close()
     print(f"wrote {out / 'margins.md'}, {out / 'margins.json'}, {out / 'margins.png'} ({doc['wall_s'] / 60:.1f} min)")
     return 0

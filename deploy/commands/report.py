@@ -28,6 +28,13 @@ def run(args: argparse.Namespace) -> int:
     load_model(args.model, settings_from_config(cfg))  # refused here, not by the first run
     if args.calibration:
         load_checked(args.calibration, cfg, args.model)  # likewise
-    path = make_report(out_dir(args.out), Path(args.model), args.quick, args.reuse, args.config, args.calibration)
+    from fovguard.deploy.experiments.executor import make_executor
+
+    out = out_dir(args.out)
+    executor = make_executor(args.address, args.workers or 1)  # runs one at a time here unless --workers
+    try:
+        path = make_report(out, Path(args.model), args.quick, args.reuse, args.config, args.calibration, executor)
+    finally:
+        executor.close()
     print(f"wrote {path}")
     return 0

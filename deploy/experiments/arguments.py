@@ -23,6 +23,7 @@ def add_experiment_arguments(p: argparse.ArgumentParser, out_help: str, quick_he
     p.add_argument("--quick", action="store_true", help=quick_help)
     p.add_argument("--reuse", action="store_true", help="reuse runs already complete in DIR/runs")
     p.add_argument("--config", help=f"TOML overriding the defaults (the experiment sets {sets})")
+    add_executor_arguments(p)
 
 
 def add_drive_arguments(p: argparse.ArgumentParser, envs: tuple[str, ...], env_help: str, drives: int, seed: int,

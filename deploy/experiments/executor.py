@@ -21,7 +21,7 @@ import os
 import tempfile
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -40,11 +40,12 @@ TaskFn = Callable[[Any, Task], Any]  # fn(shared, task) -> result; module-level,
 @dataclass(frozen=True)
 class Asset:
     """A file a task needs, by value: its name, sha256 and bytes (it reaches a worker without a shared file
-    system)."""
+    system), and where it came from (origin: absolute path, size and mtime there)."""
 
     name: str
     sha256: str
-    data: bytes
+    data: bytes = field(repr=False)
+    origin: tuple[str, int, int] | None = None
 
     @classmethod
     def of(cls, path: str | Path) -> "Asset":
@@ -52,12 +53,21 @@ class Asset:
         p = Path(path)
         try:
             data = p.read_bytes()
+            st = p.stat()
         except OSError as err:
             raise ConfigError(f"{p} cannot be read: {err.strerror or err}") from None
-        return cls(p.name, hashlib.sha256(data).hexdigest(), data)
+        return cls(p.name, hashlib.sha256(data).hexdigest(), data, (str(p.absolute()), st.st_size, st.st_mtime_ns))
 
     def path(self) -> Path:
-        """The file on this host: CACHE/<sha256>/<name>, written once (atomically) by the first task that needs it."""
+        """The file on this host: its origin when this host has it unchanged (same size and mtime: the driver's
+        host), else CACHE/<sha256>/<name>, written once (atomically) by the first task that needs it."""
+        if self.origin is not None:
+            try:
+                st = os.stat(self.origin[0])
+                if (st.st_size, st.st_mtime_ns) == self.origin[1:]:
+                    return Path(self.origin[0])
+            except OSError:
+                pass
         p = cache_dir() / self.sha256 / self.name
         if not p.is_file():
             p.parent.mkdir(parents=True, exist_ok=True)

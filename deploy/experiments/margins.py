@@ -25,7 +25,8 @@ import numpy as np
 from fovguard.common.calibration import CalibrationError, load_checked
 from fovguard.common.config import ConfigError, FovguardConfig, dump_config, load_config
 from fovguard.deploy.experiments.arguments import CALIBRATION_SEED, DRIVE_FRAMES
-from fovguard.deploy.experiments.runs import launch_run
+from fovguard.deploy.experiments.executor import Executor
+from fovguard.deploy.experiments.runs import launch_runs
 from fovguard.deploy.processes import CLI
 
 ALPHAS = (0.05, 0.2)
@@ -131,8 +132,10 @@ def run_row(metrics: dict) -> dict:
 class Experiment:
     """The runs and calibrations of one margins experiment in `out` (runs/, configs/, calibrations/)."""
 
-    def __init__(self, out: Path, model: Path, plan: MarginsPlan, reuse: bool, config: str | None) -> None:
+    def __init__(self, out: Path, model: Path, plan: MarginsPlan, reuse: bool, config: str | None,
+                 executor: Executor | None = None) -> None:
         self.out, self.model, self.plan, self.reuse, self.config = out, model, plan, reuse, config
+        self.executor = executor  # where the runs and the calibrations' drives run (None: this host)
         self.log: list[str] = []
         self.cal_wall_s = 0.0
         self.cals: dict[str, dict[float, str]] = {}  # calibration key -> {alpha: file}
@@ -166,7 +169,8 @@ class Experiment:
             t0 = time.monotonic()
             seeds = tuple(range(CALIBRATION_SEED, CALIBRATION_SEED + self.plan.cal_drives))
             print(f"[margins] calibrating {key}: {len(seeds)} drives of {self.plan.cal_frames} frames", flush=True)
-            scores = render_scores(self.model, [setting.env], seeds, self.plan.cal_frames, cfg, progress=False)
+            scores = render_scores(self.model, [setting.env], seeds, self.plan.cal_frames, cfg, progress=False,
+                                   executor=self.executor)
             for a, p in paths.items():
                 cal = calibration_from_scores(self.model, scores, seeds, self.plan.cal_frames, a, MIN_SCORES, cfg)
                 p.write_text(cal.model_dump_json(indent=1) + "\n")
@@ -174,39 +178,53 @@ class Experiment:
         self.cals[key] = {a: str(p) for a, p in paths.items()}
         return self.cals[key]
 
-    def run(self, setting: Setting, margin: str, seed: int) -> dict:
-        """One lockstep launch (reused with --reuse when complete); its run_row."""
-        name = f"{setting.name}-{margin.replace(' ', '')}-s{seed}"
-        extra = margin_overrides(margin, self.calibrations(setting) if margin.startswith("conformal") else {})
-        cfg = setting_config(setting, seed, self.plan, self.config, extra)
-        config = self.out / "configs" / f"{name}.toml"
-        config.write_text(dump_config(cfg))
-        cmd = [*CLI, "launch", "--robots", str(self.plan.robots), "--env", setting.env,
-               "--estimator", "learned", "--model", str(self.model), "--lockstep", "--camera-seed", str(seed),
-               "--no-rrd", "--config", str(config), "--out", str(self.out / "runs" / name)]
-        self.log.append(" ".join(["fovguard", *cmd[3:]]))
-        return run_row(launch_run(name, cmd, self.out / "runs" / name, self.reuse).metrics)
+    def runs(self, points: list[tuple[Setting, str, int]]) -> list[dict]:
+        """One lockstep launch per (setting, margin, seed), all on the executor at once (reused with --reuse when
+        complete); their run_rows in order."""
+        todo = []
+        for setting, margin, seed in points:
+            name = f"{setting.name}-{margin.replace(' ', '')}-s{seed}"
+            extra = margin_overrides(margin, self.calibrations(setting) if margin.startswith("conformal") else {})
+            cfg = setting_config(setting, seed, self.plan, self.config, extra)
+            config = self.out / "configs" / f"{name}.toml"
+            config.write_text(dump_config(cfg))
+            cmd = [*CLI, "launch", "--robots", str(self.plan.robots), "--env", setting.env,
+                   "--estimator", "learned", "--model", str(self.model), "--lockstep", "--camera-seed", str(seed),
+                   "--no-rrd", "--config", str(config)]
+            if cfg.cbf.calibration is not None:  # named as an option too, so that the file reaches the worker
+                cmd += ["--calibration", cfg.cbf.calibration]
+            self.log.append(" ".join(["fovguard", *cmd[3:], "--out", str(self.out / "runs" / name)]))
+            todo.append((name, cmd, self.out / "runs" / name))
+        return [run_row(r.metrics) for r in launch_runs(todo, self.reuse, self.executor)]
 
 
-def run_experiment(out: Path, model: Path, quick: bool, reuse: bool = False, config: str | None = None) -> dict:
-    """The search (full plan only), then every kept setting x MARGINS x seeds; writes out/margins.json,
-    margins.png and margins.md and returns the JSON document."""
+def run_experiment(out: Path, model: Path, quick: bool, reuse: bool = False, config: str | None = None,
+                   executor: Executor | None = None) -> dict:
+    """The search (full plan only), then every kept setting x MARGINS x seeds, each phase's runs at once on the
+    executor; writes out/margins.json, margins.png and margins.md and returns the JSON document."""
     plan = MarginsPlan.make(quick)
-    exp = Experiment(out, model, plan, reuse, config)
+    exp = Experiment(out, model, plan, reuse, config, executor)
     t0 = time.monotonic()
     search, settings = [], list(plan.settings)
     if plan.search:
+        runnable = []
         for s in CANDIDATES:
             why = exp.refusal(s)
             if why:
                 search.append({"setting": s.name, "what": s.what, "ran": False, "reason": why})
-                continue
-            viol = {m: exp.run(s, m, plan.seeds[0])["violation_steps"] for m in ("none", "fixed")}
+            else:
+                runnable.append(s)
+        rows = iter(exp.runs([(s, m, plan.seeds[0]) for s in runnable for m in ("none", "fixed")]))
+        for s in runnable:
+            viol = {m: next(rows)["violation_steps"] for m in ("none", "fixed")}
             search.append({"setting": s.name, "what": s.what, "ran": True, "violation_steps": viol})
             if any(viol.values()):
                 settings.append(s)
-    results = [{"setting": s.name, "what": s.what, "env": s.env, "margin": m, "seed": k, **exp.run(s, m, k)}
-               for s in settings for m in MARGINS for k in plan.seeds]
+        order = [c.name for c in CANDIDATES]
+        search.sort(key=lambda r: order.index(r["setting"]))
+    points = [(s, m, k) for s in settings for m in MARGINS for k in plan.seeds]
+    results = [{"setting": s.name, "what": s.what, "env": s.env, "margin": m, "seed": k, **row}
+               for (s, m, k), row in zip(points, exp.runs(points))]
     doc = {"quick": quick, "model": str(model), "robots": plan.robots, "seeds": list(plan.seeds),
            "stage_scale": plan.stage_scale, "start_step_m": START_STEP_M, "search": search, "runs": results,
            "calibrations": exp.cals, "calibration_wall_s": round(exp.cal_wall_s, 1),

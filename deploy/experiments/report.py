@@ -24,7 +24,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from fovguard.common.config import ConfigError, FovguardConfig, load_config  # noqa: E402
-from fovguard.deploy.experiments.runs import Run, launch_run  # noqa: E402
+from fovguard.deploy.experiments.executor import Executor  # noqa: E402
+from fovguard.deploy.experiments.runs import Run, launch_runs  # noqa: E402
 from fovguard.deploy.experiments.text import number  # noqa: E402
 from fovguard.sim.plots import plot_pairs  # noqa: E402
 
@@ -50,8 +51,9 @@ class Plan:
 
 class Reporter:
     def __init__(self, out: Path, model: Path, plan: Plan, reuse: bool, config: str | None,
-                 calibration: str | None = None) -> None:
+                 calibration: str | None = None, executor: Executor | None = None) -> None:
         self.out, self.model, self.plan, self.reuse = out, model, plan, reuse
+        self.executor = executor  # where the runs run (None: this host, one at a time)
         self.calibration = calibration  # every run's conformal margins (None: the fixed ones)
         self.config_path = out / "scenario.toml"
         base = load_config(config)
@@ -66,29 +68,49 @@ class Reporter:
         self.runs: dict[tuple, Run] = {}  # one run per distinct setting (run 1's CBF is also a link and a chain cell)
         self.aliases: dict[str, str] = {}  # name asked for -> the run of the same setting that answers it
 
-    def launch(self, name: str, *, env="oval", robots=2, controller="cbf", estimator="learned",
-               drop=0.0, latency_ms=0.0) -> Run:
-        """One `fovguard launch` run in DIR/runs/<name>; a setting already run in this report is
-        not run again, and with --reuse a complete run on disk is read instead of rerun."""
-        key = (env, robots, controller, estimator, float(drop), float(latency_ms))
-        if key in self.runs:
-            self.aliases[name] = self.runs[key].name
-            return self.runs[key]
-        d = self.out / "runs" / name
+    def launch(self, name: str, **setting) -> Run:
+        """One `fovguard launch` run in DIR/runs/<name> (launch_all)."""
+        return self.launch_all([(name, setting)])[0]
+
+    def launch_all(self, asked: list[tuple[str, dict]]) -> list[Run]:
+        """`fovguard launch` runs in DIR/runs/<name>, all at once on the executor; a setting (env, robots,
+        controller, estimator, drop, latency_ms) already run in this report is not run again, and with --reuse a
+        complete run on disk is read instead of rerun."""
+        todo, keys = [], []
+        for name, kw in asked:
+            key = self.key(**kw)
+            keys.append(key)
+            if key in self.runs or any(k == key for k, _ in todo):
+                self.aliases[name] = self.runs[key].name if key in self.runs else next(n for k, (n, *_) in todo
+                                                                                       if k == key)
+                continue
+            todo.append((key, (name, self.command(name, *key), self.out / "runs" / name)))
+        for (key, _), run in zip(todo, launch_runs([t for _, t in todo], self.reuse, self.executor)):
+            self.runs[key] = run
+        return [self.runs[k] for k in keys]
+
+    @staticmethod
+    def key(env="oval", robots=2, controller="cbf", estimator="learned", drop=0.0, latency_ms=0.0) -> tuple:
+        return (env, robots, controller, estimator, float(drop), float(latency_ms))
+
+    def command(self, name: str, env: str, robots: int, controller: str, estimator: str, drop: float,
+                latency_ms: float) -> list[str]:
+        """The run's `fovguard launch` command line (without --out), logged with its --out."""
         cmd = [*CLI, "launch", "--robots", str(robots), "--env", env,
                "--controller", controller, "--estimator", estimator, "--duration", f"{self.duration:g}",
                "--drop", f"{drop:g}", "--latency-ms", f"{latency_ms:g}", "--lockstep",
-               "--config", str(self.config_path), "--out", str(d)]
+               "--config", str(self.config_path)]
         if estimator == "learned":
             cmd += ["--model", str(self.model)]
         if self.calibration:
             cmd += ["--calibration", self.calibration]
-        self.log.append(shlex.join(["fovguard", *cmd[3:]]))
-        self.runs[key] = launch_run(name, cmd, d, self.reuse)
-        return self.runs[key]
+        self.log.append(shlex.join(["fovguard", *cmd[3:], "--out", str(self.out / "runs" / name)]))
+        return cmd
 
     def compare(self, tag: str, env: str, robots: int) -> dict[str, Run]:
-        return {c: self.launch(f"{tag}-{c}", env=env, robots=robots, controller=c) for c in ("cbf", "baseline")}
+        kinds = ("cbf", "baseline")
+        runs = self.launch_all([(f"{tag}-{c}", {"env": env, "robots": robots, "controller": c}) for c in kinds])
+        return dict(zip(kinds, runs))
 
 
 def _toml(doc: dict, base: str | None) -> str:
@@ -161,13 +183,14 @@ def _heatmap(values: np.ndarray, drops, lats, title: str, fmt: str, out: Path, c
 
 
 def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config: str | None = None,
-                calibration: str | None = None) -> Path:
-    """Every experiment, its figures and DIR/report.md; calibration: conformal margins for every run."""
+                calibration: str | None = None, executor: Executor | None = None) -> Path:
+    """Every experiment, its figures and DIR/report.md; calibration: conformal margins for every run; the runs
+    of a section at once on the executor (None: this host, one at a time)."""
     if not model.is_file():
         raise ConfigError(f"model {model} not found: train one with `fovguard train` (make demo does)")
     out.mkdir(parents=True, exist_ok=True)
     plan = Plan.make(quick)
-    rep = Reporter(out, model, plan, reuse, config, calibration)
+    rep = Reporter(out, model, plan, reuse, config, calibration, executor)
     cfg = rep.cfg
     t_start = time.monotonic()
     md = ["# fovguard: the paper's experiments, measured", ""]
@@ -206,14 +229,15 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     viol = np.zeros((len(drops), len(lats)))
     err = np.zeros_like(viol)
     stale = np.zeros_like(viol)
-    for i, p in enumerate(drops):
-        for j, lat in enumerate(lats):
-            r = rep.launch(f"link-d{int(100 * p)}-l{int(lat)}", drop=p, latency_ms=lat)
-            pr = r.metrics["pairs"][0]
-            viol[i, j] = pr["fov_violation_steps"]
-            err[i, j] = np.nanmean([s["rmse_L_m"] for s in pr["stages"]])
-            modes = np.asarray(r.record["mode"])[:, 0]
-            stale[i, j] = float(np.mean(np.isin(modes, ("stale_stop", "no_leader"))))
+    cells = [(i, j) for i in range(len(drops)) for j in range(len(lats))]
+    grid = rep.launch_all([(f"link-d{int(100 * drops[i])}-l{int(lats[j])}", {"drop": drops[i], "latency_ms": lats[j]})
+                           for i, j in cells])
+    for (i, j), r in zip(cells, grid):
+        pr = r.metrics["pairs"][0]
+        viol[i, j] = pr["fov_violation_steps"]
+        err[i, j] = np.nanmean([s["rmse_L_m"] for s in pr["stages"]])
+        modes = np.asarray(r.record["mode"])[:, 0]
+        stale[i, j] = float(np.mean(np.isin(modes, ("stale_stop", "no_leader"))))
     _heatmap(viol, drops, lats, "FOV violation steps (CBF, 2 robots)", ".0f", out / "fig_link_violations.png", "Reds",
              floor=1.0)
     _heatmap(err, drops, lats, "mean per-stage RMSE of L [m] (CBF, 2 robots)", ".3f",
@@ -235,7 +259,7 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
 
     # 6: chain length.
     rows = []
-    for n in plan.chains:
+    for n in plan.chains:  # one at a time: the figure is the run's own wall time per simulated second
         r = rep.launch(f"chain-{n}", robots=n)
         rtf = r.metrics.get("realtime_factor") or math.nan
         wall_per_sim = 1.0 / rtf if rtf and rtf > 0 else math.nan
@@ -268,7 +292,7 @@ def make_report(out: Path, model: Path, quick: bool, reuse: bool = False, config
     md += faults_section(out, quick)
 
     # 8: where fixed margins fail (long: not in --quick, which CI runs; `fovguard margins --quick` alone).
-    md += margins_section(out, model, quick, reuse, config)
+    md += margins_section(out, model, quick, reuse, config, executor)
 
     # Provenance.
     elapsed = time.monotonic() - t_start
@@ -324,7 +348,8 @@ def faults_section(out: Path, quick: bool) -> list[str]:
                  "faults/runs/.", ""]
 
 
-def margins_section(out: Path, model: Path, quick: bool, reuse: bool, config: str | None) -> list[str]:
+def margins_section(out: Path, model: Path, quick: bool, reuse: bool, config: str | None,
+                    executor: Executor | None = None) -> list[str]:
     """Section 8: the margins experiment (deploy/margins.py) in out/margins; with --quick only the command."""
     md = ["## 8. Where fixed margins fail (lockstep, learned estimator, 3 robots)", ""]
     if quick:
@@ -332,7 +357,7 @@ def margins_section(out: Path, model: Path, quick: bool, reuse: bool, config: st
                      "`fovguard margins --out DIR --quick`; the full one: `fovguard margins --out DIR`.", ""]
     from fovguard.deploy.experiments.margins import margins_lines, run_experiment
 
-    doc = run_experiment(out / "margins", model, False, reuse, config)
+    doc = run_experiment(out / "margins", model, False, reuse, config, executor)
     return md + margins_lines(doc, "margins/margins.png") + [""]
 
 
