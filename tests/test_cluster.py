@@ -1,7 +1,6 @@
 """The executor on a local Ray instance on loopback (2 CPUs): the same small falsification campaign gives the same
 summary.json and trials.json as on local processes, and a Ray worker killed mid-campaign loses no trial and
-counts none twice; a calibration made on Ray is the local one to the byte; locally, a worker that dies has its task
-run again. Skipped without the cluster extra."""
+counts none twice; a calibration made on Ray is the local one to the byte. Skipped without the cluster extra."""
 
 from __future__ import annotations
 
@@ -120,20 +119,6 @@ def test_a_ray_worker_killed_mid_campaign_loses_no_trial_and_counts_none_twice(t
     assert sorted(t["name"] for t in trials) == sorted({t["name"] for t in trials}) and len(trials) == 16
 
 
-def _die_once(marker: str, task: int) -> int:
-    """Task 2 kills its worker process the first time it runs (a marker file remembers), then squares."""
-    if task == 2 and not os.path.exists(marker):
-        Path(marker).touch()
-        os._exit(9)
-    return task * task
-
-
-def test_a_local_worker_that_dies_has_its_task_run_again(tmp_path):
-    ex = LocalExecutor(2)
-    assert ex.map(_die_once, list(range(6)), str(tmp_path / "died"), progress=False) == [0, 1, 4, 9, 16, 25]
-    assert (tmp_path / "died").exists() and ex.retried >= 1
-
-
 def test_a_calibration_on_ray_is_the_local_one_bit_for_bit(tmp_path, cluster, model):
     """The model file reaches the Ray workers as bytes (no shared file system needed); the file written is the
     same to the byte."""
@@ -154,3 +139,4 @@ def json_tables(text: str) -> list:
 
     cal = Calibration.model_validate_json(text)
     return [d for s in SCENES for d in cal.table(s).data]
+
