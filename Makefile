@@ -9,10 +9,12 @@ MODEL  := models/oval.pt
 
 .PHONY: demo kinematic test test-all bench system-deps clean
 
+# [cluster]: ray and optuna, which the campaigns' tests use (a local Ray instance on loopback); they add
+# about 3 min to a first install here.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e '.[test,cluster]'
 	touch $(STAMP)
 
 # Debian tools some tests use: docker-compose (validates the compose file, no engine needed)
