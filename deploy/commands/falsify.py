@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
         low = cell["lowest_rho_m"]
         print(f"{cell['controller']:8s} {cell['strategy']:8s} {cell['trials']} trials: lowest robustness "
               f"{'n/a' if low is None else f'{low:.4f} m'} ({cell['lowest_barrier']}), "
-              f"{cell['violating_trials']} with the leader out of view")
+              f"{cell['violating_trials']} with the leader out of view ({cell['violating_while_following']} of them "
+              "lost while following, not after a stop)")
     for ctl in space.search.controllers:
         w = next((w for w in summary["worst"] if w["controller"] == ctl), None)
         if w is not None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from fovguard.common.calibration import file_sha256
 from fovguard.common.config import ConfigError, FovguardConfig, dump_config, load_config
+from fovguard.common.step import FOLLOWING
 from fovguard.deploy.experiments.executor import EXTRA, Asset, Executor
 from fovguard.deploy.experiments.falsify.space import Space, flatten
 from fovguard.deploy.experiments.falsify.trial import Shared, TrialSpec, run_trial, trial_seeds
@@ -185,7 +186,8 @@ def write_cases(c: Campaign, trials: list[dict], out: Path) -> list[dict]:
             if cfg.cbf.calibration is not None:  # conformal margins: the case's own copy
                 cfg = load_config(None, {**_flat(cfg), "cbf.calibration": str(d / CASE_CALIBRATION)})
             (d / CASE_CONFIG).write_text(dump_config(cfg))
-            outcome = {k: t[k] for k in ("rho_m", "barrier", "follower", "t_s", "violation_steps", "completed")}
+            outcome = {k: t[k] for k in ("rho_m", "barrier", "follower", "t_s", "violation_steps", "first_violation",
+                                         "completed")}
             case = {"name": t["name"], "fidelity": c.fidelity, "error": error, "seed": t["seed"], "calibration": cal,
                     "model_sha256": file_sha256(c.model) if c.fidelity == "rendered" else None,
                     "params": t["params"], "outcome": outcome}
@@ -205,8 +207,9 @@ def confirm(c: Campaign, executor: Executor, shared: Shared, worst: list[dict]) 
     specs = [spec_of(c, w["name"] + "-rendered", w["controller"], "rendered", w["params"], w["seed"]) for w in picked]
     results = executor.map(run_trial, specs, shared, desc="rendered confirmations")
     return [{"name": w["name"], "controller": w["controller"], "kinematic_rho_m": w["rho_m"],
-             "rendered": {k: r.get(k) for k in ("rho_m", "barrier", "follower", "t_s", "violation_steps", "completed",
-                                                "error")}} for w, r in zip(picked, results)]
+             "rendered": {k: r.get(k) for k in ("rho_m", "barrier", "follower", "t_s", "violation_steps",
+                                                "first_violation", "modes", "completed", "error")}}
+            for w, r in zip(picked, results)]
 
 
 def summarise(c: Campaign, trials: list[dict], worst: list[dict], confirmations: list[dict]) -> dict:
@@ -219,8 +222,10 @@ def summarise(c: Campaign, trials: list[dict], worst: list[dict], confirmations:
             ok = [t for t in rs if t.get("rho_m") is not None]
             best = min(ok, key=lambda t: (t["rho_m"], t["name"])) if ok else None
             first = next((t["trial"] for t in rs if t.get("rho_m") is not None and t["rho_m"] < 0), None)
+            following = [t for t in ok if t["rho_m"] < 0 and t["first_violation"]["mode"] in FOLLOWING]
             cells.append({"controller": ctl, "strategy": st, "trials": len(rs), "failed_runs": len(rs) - len(ok),
                           "violating_trials": sum(1 for t in ok if t["rho_m"] < 0), "first_violation_trial": first,
+                          "violating_while_following": len(following),
                           "lowest_rho_m": best["rho_m"] if best else None, "lowest": best["name"] if best else None,
                           "lowest_barrier": best["barrier"] if best else None})
     by_margin = []
@@ -239,7 +244,8 @@ def summarise(c: Campaign, trials: list[dict], worst: list[dict], confirmations:
                           "negative = the leader left the view",
             "strategies": cells, "by_margin": by_margin,
             "worst": [{k: w[k] for k in ("name", "controller", "strategy", "rho_m", "barrier", "follower", "t_s",
-                                         "violation_steps", "params", "case", "replay")} for w in worst],
+                                         "violation_steps", "first_violation", "modes", "params", "case", "replay")}
+                      for w in worst],
             "confirmations": confirmations}
 
 

@@ -37,12 +37,22 @@ def barrier_metres(truth: np.ndarray, cfg: FovguardConfig) -> np.ndarray:
 
 def robustness(truth: np.ndarray, t: np.ndarray, cfg: FovguardConfig) -> dict:
     """rho [m], where it was reached (barrier, follower, t [s]), the steps with the leader out of view summed over
-    pairs, and each barrier's smallest value [m] over steps and pairs."""
+    pairs, each barrier's smallest value [m] over steps and pairs, and the first violation (the barrier the leader
+    left by, the follower, t [s] and the step; None when it never left). Once a leader is out of view rho keeps
+    falling as it moves away, so the first violation says how the view was lost and rho how far it went."""
     truth = np.asarray(truth, float)
     h = barrier_metres(truth, cfg)
     if h.size == 0 or not np.all(np.isfinite(h)):
         raise ValueError("the run's record has no finite ground truth to score")
     k, j, b = np.unravel_index(int(np.argmin(h)), h.shape)
+    out = np.any(h < 0.0, axis=-1)
+    first = None
+    if out.any():
+        k0 = int(np.argmax(out.any(axis=1)))
+        j0 = int(np.argmax(out[k0]))
+        first = {"barrier": BARRIERS[int(np.argmin(h[k0, j0]))], "follower": j0 + 1, "t_s": float(t[k0]),
+                 "step": k0}
     return {"rho_m": float(h[k, j, b]), "barrier": BARRIERS[b], "follower": int(j) + 1, "t_s": float(t[k]),
-            "violation_steps": int(np.any(h < 0.0, axis=-1).sum()),
-            "min_by_barrier_m": {name: float(h[..., i].min()) for i, name in enumerate(BARRIERS)}}
+            "violation_steps": int(out.sum()),
+            "min_by_barrier_m": {name: float(h[..., i].min()) for i, name in enumerate(BARRIERS)},
+            "first_violation": first}

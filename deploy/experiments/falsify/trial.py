@@ -97,7 +97,20 @@ def kinematic_trial(cfg: FovguardConfig, spec: TrialSpec, shared: Shared) -> dic
     margins = [load_margin(cfg, None, i - 1) for i in range(1, n)]
     log = run_chain(cfg, n, cfg.run.controller, duration_s=cfg.duration_s, margins=margins, estimators=estimators)
     a = log.arrays()
-    return {**robustness(a["truth"], a["t"], cfg), "completed": True, "steps": int(len(a["t"]))}
+    return scored(a["truth"], a["t"], a["mode"], cfg, completed=True)
+
+
+def scored(truth: np.ndarray, t: np.ndarray, mode: np.ndarray, cfg: FovguardConfig, completed: bool) -> dict:
+    """robustness's figures, the followers' steps by mode (common.step.Mode, all pairs: why they did what they
+    did), the mode of the follower whose leader left first at that step, and `completed`."""
+    res = robustness(truth, t, cfg)
+    mode = np.asarray(mode, str)
+    values, counts = np.unique(mode, return_counts=True)
+    first = res["first_violation"]
+    if first is not None:
+        first["mode"] = str(mode[first["step"], first["follower"] - 1])
+    return {**res, "completed": completed, "steps": int(len(t)), "modes": {str(v): int(c) for v, c in
+                                                                           zip(values, counts)}}
 
 
 def rendered_trial(cfg: FovguardConfig, spec: TrialSpec) -> dict:
@@ -114,5 +127,5 @@ def rendered_trial(cfg: FovguardConfig, spec: TrialSpec) -> dict:
             return {"rho_m": None, "completed": False, "error": f"launch exit {r.returncode}: {tail[0][:300]}",
                     "command": shlex.join(cmd[2:])}
         with np.load(record, allow_pickle=False) as z:
-            truth, t = z["truth"], z["t"]
-        return {**robustness(truth, t, cfg), "completed": r.returncode == 0, "steps": int(len(t))}
+            truth, t, mode = z["truth"], z["t"], z["mode"]
+        return scored(truth, t, mode, cfg, completed=r.returncode == 0)
