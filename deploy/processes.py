@@ -29,7 +29,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """preexec_fn: SIGTERM this child when the launcher dies, so nothing is orphaned."""
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -52,7 +52,7 @@ class Children:
         env = {k: v for k, v in os.environ.items() if not k.startswith("FOVGUARD_")}
         env["PYTHONUNBUFFERED"] = "1"
         proc = subprocess.Popen([*CLI, *argv], stdout=fh, stderr=subprocess.STDOUT,
-                                env=env, preexec_fn=_die_with_parent, start_new_session=True)
+                                env=env, preexec_fn=die_with_parent, start_new_session=True)
         fh.close()
         self.procs[name] = proc
         self.logs[name] = log

@@ -112,6 +112,11 @@ def worker_cache() -> dict:
 
 
 def _init_local(key: str, shared: Any) -> None:
+    """A local pool's worker: dies with the driver (a killed campaign leaves no worker behind), then the map's
+    shared value."""
+    from fovguard.deploy.processes import die_with_parent
+
+    die_with_parent()
     _Worker.enter(key, shared)
 
 
