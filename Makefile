@@ -10,7 +10,7 @@ MODEL  := models/oval.pt
 .PHONY: demo kinematic test test-all bench system-deps clean
 
 # [cluster]: ray and optuna, which the campaigns' tests use (a local Ray instance on loopback); they add
-# about 3 min to a first install here.
+# about 3.5 min and 400 MB to a first install here.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip

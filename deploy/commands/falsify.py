@@ -27,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="models/oval.pt", help="bearing MLP of the rendered fidelity")
     p.add_argument("--confirm", type=int, default=0, metavar="K",
                    help="run the K worst cases of each controller again rendered (after a kinematic campaign)")
+    p.add_argument("--seed", type=int, help="the campaign's seed in place of the space's [search] seed")
     p.add_argument("--replay", metavar="CASE_DIR", help="replay one case folder (DIR/cases/NAME) and compare its "
                    "outcome with the recorded one (exit 1 when it differs)")
     add_executor_arguments(p)
@@ -44,6 +45,10 @@ def run(args: argparse.Namespace) -> int:
     from fovguard.deploy.outputs import out_dir
 
     space, text, name = load_space(args.space)
+    if args.seed is not None:
+        if not 0 <= args.seed < 2**31:
+            raise ConfigError(f"--seed must be in [0, 2^31), got {args.seed}")
+        space = space.model_copy(update={"search": space.search.model_copy(update={"seed": args.seed})})
     rendered = args.fidelity == "rendered" or args.confirm > 0
     c = Campaign(space, text, name, args.budget, args.fidelity, args.calibration, args.model if rendered else None,
                  args.confirm)

@@ -102,13 +102,14 @@ def kinematic_trial(cfg: FovguardConfig, spec: TrialSpec, shared: Shared) -> dic
 
 def scored(truth: np.ndarray, t: np.ndarray, mode: np.ndarray, cfg: FovguardConfig, completed: bool) -> dict:
     """robustness's figures, the followers' steps by mode (common.step.Mode, all pairs: why they did what they
-    did), the mode of the follower whose leader left first at that step, and `completed`."""
+    did), the mode of the follower whose leader left first at the step before (what it was doing when it lost it:
+    at the step itself it no longer measures its leader), and `completed`."""
     res = robustness(truth, t, cfg)
     mode = np.asarray(mode, str)
     values, counts = np.unique(mode, return_counts=True)
     first = res["first_violation"]
     if first is not None:
-        first["mode"] = str(mode[first["step"], first["follower"] - 1])
+        first["mode"] = str(mode[max(first["step"] - 1, 0), first["follower"] - 1])
     return {**res, "completed": completed, "steps": int(len(t)), "modes": {str(v): int(c) for v, c in
                                                                            zip(values, counts)}}
 
