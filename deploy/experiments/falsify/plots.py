@@ -11,6 +11,8 @@ from fovguard.deploy.experiments.falsify.space import Space
 
 COLOURS = {"uniform": "tab:blue", "tpe": "tab:orange", "cmaes": "tab:green"}
 MARKERS = {"cbf": "o", "baseline": "^"}
+FAILED = {"cbf": ("tab:red", 22, 1.0, 3), "baseline": ("sandybrown", 10, 0.5, 2)}  # colour, size, alpha, z order:
+# the filter's failures drawn over the baseline's (which fail nearly everywhere)
 SYMLOG_M = 0.2  # the failure panels' y axis is linear within +-0.2 m, logarithmic beyond: a filter's near misses
 # and a baseline's metres-deep failures on one axis
 
@@ -26,7 +28,7 @@ def _plt():
 
 def plot_robustness(trials: list[dict], controllers: tuple[str, ...], strategies: tuple[str, ...], path: Path) -> None:
     """One panel per controller: each trial's robustness (dots) and the lowest so far (line) per strategy, over
-    the trial number; below the dashed zero line the leader left the view."""
+    the trial number; below the dashed zero line the leader left the view; y symlog."""
     plt = _plt()
     fig, axes = plt.subplots(1, len(controllers), figsize=(6.0 * len(controllers), 4.2), squeeze=False)
     for ax, ctl in zip(axes[0], controllers):
@@ -40,6 +42,7 @@ def plot_robustness(trials: list[dict], controllers: tuple[str, ...], strategies
             ax.step(k, low, where="post", color=c, lw=2.0, label=f"{st} (lowest {np.nanmin(rho):.3f} m)"
                     if np.isfinite(rho).any() else st)
         ax.axhline(0.0, color="k", ls="--", lw=1.0)
+        ax.set_yscale("symlog", linthresh=SYMLOG_M)
         ax.set_title(f"{ctl}: robustness per trial", fontsize=10)
         ax.set_xlabel("trial")
         ax.set_ylabel("robustness rho [m] (< 0: leader out of view)")
@@ -52,7 +55,8 @@ def plot_robustness(trials: list[dict], controllers: tuple[str, ...], strategies
 
 def plot_failures(trials: list[dict], space: Space, path: Path) -> None:
     """One panel per parameter: every trial's robustness over the parameter's value (choices side by side, a
-    little jitter), controllers by marker, trials below zero (the leader left the view) in red; y symlog."""
+    little jitter), controllers by marker, trials below zero (the leader left the view) in colour, the filter's
+    on top; y symlog."""
     plt = _plt()
     n = len(space.param)
     cols = min(4, n)
@@ -74,9 +78,11 @@ def plot_failures(trials: list[dict], space: Space, path: Path) -> None:
             if not m.any():
                 continue
             fail = m & (rho < 0.0)
-            ax.scatter(x[m & ~fail], rho[m & ~fail], s=10, marker=marker, color="0.45", alpha=0.6,
+            colour, size, alpha, z = FAILED.get(ctl, ("tab:red", 14, 0.7, 3))
+            ax.scatter(x[m & ~fail], rho[m & ~fail], s=10, marker=marker, color="0.55", alpha=0.5, zorder=1,
                        label=f"{ctl}, in view")
-            ax.scatter(x[fail], rho[fail], s=14, marker=marker, color="tab:red", alpha=0.7, label=f"{ctl}, left view")
+            ax.scatter(x[fail], rho[fail], s=size, marker=marker, color=colour, alpha=alpha, zorder=z,
+                       edgecolors="k" if ctl == "cbf" else "none", linewidths=0.5, label=f"{ctl}, left view")
         ax.axhline(0.0, color="k", ls="--", lw=0.8)
         ax.set_yscale("symlog", linthresh=SYMLOG_M)
         ax.set_title(p.what or p.key, fontsize=9)
