@@ -35,13 +35,16 @@ class OracleEstimator:
         self._truth = state
         self._visible = visible
 
+    def seen(self) -> bool:
+        """Whether the camera could measure the leader at the true state set last: in the FOV and the depth range,
+        not hidden."""
+        s = self._truth
+        return (s is not None and self._visible and abs(s.phi) <= self.psi
+                and self.depth_range[0] <= s.L <= self.depth_range[1])
+
     def estimate(self, rgb: np.ndarray | None = None, depth: np.ndarray | None = None) -> PerceptionEstimate:
         s = self._truth
-        seen = (
-            s is not None and self._visible and abs(s.phi) <= self.psi
-            and self.depth_range[0] <= s.L <= self.depth_range[1]
-        )
-        if not seen:
+        if not self.seen():
             return PerceptionEstimate(phi=self.f_phi.value, L=self.f_L.value, status="not_in_view")
         L_raw = s.L + (self.rng.normal(0.0, self.noise[0]) if self.noise[0] > 0 else 0.0)
         phi_raw = s.phi + (self.rng.normal(0.0, self.noise[1]) if self.noise[1] > 0 else 0.0)

@@ -28,45 +28,35 @@ from statistics import NormalDist
 import numpy as np
 
 from fovguard.agents.perception.estimate import PerceptionEstimate
+from fovguard.agents.perception.oracle import OracleEstimator
 from fovguard.common.calibration import Calibration, scene_of
 from fovguard.common.config import FovguardConfig
-from fovguard.common.geometry import PairState
 
 MIN_L_M = 0.05  # an estimated range is never below this [m]
 
 
-class CalibratedErrors:
-    """The estimator of the follower of robot `leader` in the kinematic chain (module docstring); ground truth
-    reaches it only through set_truth, as the oracle's."""
+class CalibratedErrors(OracleEstimator):
+    """The estimator of the follower of robot `leader` in the kinematic chain (module docstring): the oracle's view
+    of the truth (set_truth, seen), the calibration's errors on it."""
 
     def __init__(self, cfg: FovguardConfig, cal: Calibration, leader: int, scale: float, tau_s: float,
                  seed: int) -> None:
         if scale <= 0.0 or tau_s <= 0.0:
             raise ValueError("the error model needs scale > 0 and tau_s > 0")
+        super().__init__(cfg, seed=seed)
         z = NormalDist().inv_cdf(1.0 - cal.alpha / 2.0)
         table = cal.table(scene_of(leader))
         self.cal = cal
         self.sigma_L = np.asarray(table.q_L_m, float) * (scale / z)
         self.sigma_phi = np.asarray(table.q_phi_rad, float) * (scale / z)
         self.r = math.exp(-cfg.sim.dt_s / tau_s)
-        self.rng = np.random.default_rng(seed)
         self.u = self.rng.standard_normal(2)
-        cam = cfg.camera
-        self.psi, self.depth = cam.psi_max_rad, (cam.depth_min_m, cam.depth_max_m)
         self.L = self.phi = math.nan
-        self._truth: PairState | None = None
-        self._visible = True
-
-    def set_truth(self, state: PairState, visible: bool = True) -> None:
-        """The true pair state at the frame about to be estimated; visible=False if hidden."""
-        self._truth = state
-        self._visible = visible
 
     def estimate(self, rgb: np.ndarray | None = None, depth: np.ndarray | None = None) -> PerceptionEstimate:
         s = self._truth
         self.u = self.r * self.u + math.sqrt(1.0 - self.r * self.r) * self.rng.standard_normal(2)
-        seen = (s is not None and self._visible and abs(s.phi) <= self.psi and self.depth[0] <= s.L <= self.depth[1])
-        if not seen:
+        if not self.seen():
             return PerceptionEstimate(phi=self.phi, L=self.L, status="not_in_view")
         i, j = self.cal.cell(s.L, s.phi)
         self.L = max(MIN_L_M, s.L + float(self.sigma_L[i, j] * self.u[0]))
@@ -75,8 +65,5 @@ class CalibratedErrors:
                                   confidence=1.0)
 
     def reset(self) -> None:
+        super().reset()
         self.L = self.phi = math.nan
-        self._truth = None
-
-    def close(self) -> None:
-        """Nothing to release."""
